@@ -95,7 +95,7 @@ pub struct SynthArgs {
 }
 
 #[derive(Debug, Args)]
-#[command(group(clap::ArgGroup::new("input").required(true).args(["features", "session"])))]
+#[command(group(clap::ArgGroup::new("input").required(true).args(["features", "session", "video"])))]
 pub struct TrainArgs {
     /// Labelled features CSV.
     #[arg(long, value_name = "F.csv")]
@@ -103,6 +103,26 @@ pub struct TrainArgs {
     /// A session folder from `groundcam collect` (frames + telemetry on one clock).
     #[arg(long, value_name = "DIR", conflicts_with = "origin")]
     pub session: Option<PathBuf>,
+    /// A video recorded separately from the telemetry (with --tlog).
+    #[arg(long, value_name = "V", requires = "tlog", conflicts_with = "origin")]
+    pub video: Option<PathBuf>,
+    /// The flight's telemetry log (with --video).
+    #[arg(long, value_name = "T", requires = "video")]
+    pub tlog: Option<PathBuf>,
+    /// UNIX time (s) at which the video's first frame was captured.
+    #[arg(long, value_name = "UNIX_S", requires = "video")]
+    pub video_start: Option<f64>,
+    /// Seconds added to video times (after --video-start) to get log times.
+    #[arg(long, value_name = "S", requires = "video", allow_hyphen_values = true)]
+    pub time_offset: Option<f64>,
+    /// Estimate the video-to-log offset from the data (`auto`): the offset at which the image
+    /// track and the telemetry trajectory agree on one camera. Searches ±`--align-window`
+    /// around the given start/offset, or the whole log without one.
+    #[arg(long, value_name = "auto", value_parser = ["auto"], requires = "video")]
+    pub align: Option<String>,
+    /// Half-width of the --align search around a given start/offset, seconds.
+    #[arg(long, value_name = "S", default_value_t = 30.0, requires = "align")]
+    pub align_window: f64,
     /// Vehicle system id whose telemetry labels the frames (default: the only vehicle).
     #[arg(long, value_name = "ID")]
     pub system: Option<u8>,

@@ -189,11 +189,16 @@ async fn estimates_flow_when_gnss_is_lost_and_only_then() {
     assert!(sent
         .iter()
         .all(|e| e.sigma.iter().all(|s| *s > 0.0 && s.is_finite())));
-    // The messages really crossed the socket.
+    // The messages really crossed the socket (the last datagrams may still be in flight).
+    let want = report.sender.sent as usize;
     let heard = ap
-        .heard()
-        .iter()
-        .filter(|h| matches!(h.msg, apm::MavMessage::VISION_POSITION_ESTIMATE(_)))
-        .count();
-    assert_eq!(heard as u64, report.sender.sent);
+        .wait_heard(Duration::from_secs(5), "every estimate sent", |h| {
+            let n = h
+                .iter()
+                .filter(|h| matches!(h.msg, apm::MavMessage::VISION_POSITION_ESTIMATE(_)))
+                .count();
+            (n >= want).then_some(n)
+        })
+        .await;
+    assert_eq!(heard, want);
 }

@@ -12,6 +12,7 @@ pub mod report;
 pub mod run;
 pub mod synth;
 pub mod train;
+pub mod train_video;
 
 use crate::cli::{BenchKind, Cli, Command};
 use crate::config::Settings;

@@ -136,6 +136,9 @@ fn load_input(args: &TrainArgs, settings: &Settings) -> crate::Result<TrainInput
     if let Some(dir) = &args.session {
         return session_input(dir, args, settings);
     }
+    if args.video.is_some() {
+        return crate::app::train_video::video_input(args, settings);
+    }
     let path = args.features.as_ref().expect("clap requires one input");
     let table = read_features(path, true)?;
     Ok(TrainInput {

@@ -62,13 +62,26 @@ impl CueKind {
     }
 }
 
-const PHI: usize = 6;
+/// View terms φ(w) of the size factor, w = unit vector from drone to camera (site NED):
+/// [1, w_d², w_d⁴, w_n² − w_e², 2·w_n·w_e]. The elevation terms describe a drone whose shape
+/// is, on average over its yaw, symmetric about the vertical (area changes with how far above
+/// or below the camera it is); the last two a fixed-heading drone seen from different
+/// azimuths.
+const PHI: usize = 5;
+
+/// Candidate bases (which φ terms a cue may use), simplest first. Each cue keeps the one with
+/// the lowest error on held-out time: a basis that fits one flight's views in-sample but not
+/// the next minute's is worse than none.
+const BASES: [&[usize]; 4] = [&[0], &[0, 1], &[0, 1, 2], &[0, 1, 3, 4]];
+
+/// Contiguous time folds for the held-out choices.
+const FOLDS: usize = 5;
 
 /// One fitted range cue.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RangeCue {
     pub kind: CueKind,
-    /// ln of the size factor, linear in φ(view) = [1, wn², we², wn·we, wn·wd, we·wd].
+    /// ln of the size factor, linear in φ(view) (see [`PHI`]); unused terms are zero.
     pub beta: [f64; PHI],
     /// Noise model of ln(measurement): variance = noise[0] + noise[1] / m².
     pub noise: [f64; 2],
@@ -127,6 +140,15 @@ impl VolumePrior {
     }
 }
 
+/// Range estimates of one observation, ln metres with their σ.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RangeCues {
+    /// Area, width, height (None: unused or unmeasured).
+    pub per_cue: [Option<(f64, f64)>; 3],
+    /// The fused estimate.
+    pub fused: (f64, f64),
+}
+
 /// The fitted `best` model.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BestModel {
@@ -176,7 +198,47 @@ struct Ray {
 
 fn phi(dir: &Vector3<f64>) -> [f64; PHI] {
     let w = -dir;
-    [1.0, w.x * w.x, w.y * w.y, w.x * w.y, w.x * w.z, w.y * w.z]
+    let d2 = w.z * w.z;
+    [1.0, d2, d2 * d2, w.x * w.x - w.y * w.y, 2.0 * w.x * w.y]
+}
+
+/// Fit a cue's β with the basis that predicts held-out time best. Returns β and the
+/// out-of-fold residuals (what the noise model and the cue correlations are fitted to).
+fn fit_cue_beta(rows: &[[f64; PHI]], y: &[f64], fold: &[usize]) -> ([f64; PHI], Vec<f64>) {
+    let fit_on = |basis: &[usize], keep: &dyn Fn(usize) -> bool| -> [f64; PHI] {
+        let (mut xs, mut ys) = (Vec::new(), Vec::new());
+        for (i, r) in rows.iter().enumerate().filter(|(i, _)| keep(*i)) {
+            let mut x = [0.0; PHI];
+            for &k in basis {
+                x[k] = r[k];
+            }
+            xs.push(x);
+            ys.push(y[i]);
+        }
+        let b = least_squares::<PHI>(&xs, &ys, 1e-9);
+        let mut out = [0.0; PHI];
+        for &k in basis {
+            out[k] = b[k];
+        }
+        out
+    };
+    let mut best: Option<(f64, &[usize], Vec<f64>)> = None;
+    for basis in BASES {
+        let mut oof = vec![0.0; rows.len()];
+        for f in 0..FOLDS {
+            let beta = fit_on(basis, &|i| fold[i] != f);
+            for i in (0..rows.len()).filter(|&i| fold[i] == f) {
+                oof[i] = y[i] - dot(&beta, &rows[i]);
+            }
+        }
+        let mse = oof.iter().map(|e| e * e).sum::<f64>() / oof.len().max(1) as f64;
+        // A richer basis must earn its terms: at least 2 % lower held-out error.
+        if best.as_ref().is_none_or(|(b, _, _)| mse < 0.98 * b) {
+            best = Some((mse, basis, oof));
+        }
+    }
+    let (_, basis, oof) = best.expect("at least one basis");
+    (fit_on(basis, &|_| true), oof)
 }
 
 fn ray(camera: &PinholeCamera, kinv: &Matrix3<f64>, u: f64, v: f64) -> Ray {
@@ -234,7 +296,23 @@ fn residual_params(s: &BestSettings) -> GbdtParams {
 }
 
 impl BestModel {
-    /// Fit on `data`. With a `holdout`, the residual correction is kept only if it lowers the
+    /// Mean over the axes of the geometry-only MAD on `h` (m).
+    fn holdout_mad(&self, h: &TrainData) -> f64 {
+        let mut err = [Vec::new(), Vec::new(), Vec::new()];
+        for (o, t) in h.obs.iter().zip(h.labels) {
+            let g = self.predict_geometry(o);
+            let p = self.camera.centre + g.dir * g.range;
+            for k in 0..3 {
+                err[k].push(p[k] - t[k]);
+            }
+        }
+        (0..3).map(|k| axis_metrics(&err[k]).mad).sum::<f64>() / 3.0
+    }
+
+    /// Fit on `data`. With a `holdout` (contiguous time the fit did not see), the
+    /// bounding-box cues are kept only if they lower the held-out error — a box's width and
+    /// height follow the drone's tilt and heading, and on one flight that can fit well and
+    /// predict the next minutes badly — and the residual correction only if it lowers the
     /// held-out MAD by `residual_min_gain` on average over the axes.
     pub fn fit(
         s: &BestSettings,
@@ -243,6 +321,21 @@ impl BestModel {
         holdout: Option<TrainData>,
     ) -> Result<Self> {
         let mut model = Self::fit_geometry(s, features, data)?;
+        if let Some(h) = &holdout {
+            if features.contains(&FeatureName::H) {
+                let plain: Vec<FeatureName> = features
+                    .iter()
+                    .copied()
+                    .filter(|f| !matches!(f, FeatureName::W | FeatureName::H))
+                    .collect();
+                let alt = Self::fit_geometry(s, &plain, data)?;
+                let (with_box, without) = (model.holdout_mad(h), alt.holdout_mad(h));
+                tracing::info!("best: held-out MAD {with_box:.3} m with bounding-box cues, {without:.3} m without");
+                if without <= with_box {
+                    model = alt;
+                }
+            }
+        }
         if s.residual_trees == 0 {
             return Ok(model);
         }
@@ -283,7 +376,9 @@ impl BestModel {
         features: &[FeatureName],
         data: TrainData,
     ) -> Result<Self> {
-        let mut model = Self::fit_geometry(s, features, data)?;
+        // The cue set chosen on held-out time carries over.
+        let _ = features;
+        let mut model = Self::fit_geometry(s, &self.features, data)?;
         if self.residual.is_some() {
             model.fit_residual(s, data);
         }
@@ -312,6 +407,14 @@ impl BestModel {
             .map(|x| (x - camera.centre).norm().max(1e-6).ln())
             .collect();
 
+        // Contiguous time folds: held-out errors of a cue over other minutes of flight, not
+        // over neighbouring frames.
+        let mut order: Vec<usize> = (0..data.obs.len()).collect();
+        order.sort_by(|&a, &b| data.times[a].total_cmp(&data.times[b]));
+        let mut folds = vec![0usize; data.obs.len()];
+        for (rank, &i) in order.iter().enumerate() {
+            folds[i] = rank * FOLDS / order.len().max(1);
+        }
         let use_bbox = features.contains(&FeatureName::W) && features.contains(&FeatureName::H);
         let kinds: &[CueKind] = if use_bbox {
             &[CueKind::Area, CueKind::Width, CueKind::Height]
@@ -338,12 +441,8 @@ impl BestModel {
             if rows.len() < 12 {
                 continue;
             }
-            let beta = least_squares::<PHI>(&rows, &y, 1e-9);
-            let e: Vec<f64> = rows
-                .iter()
-                .zip(&y)
-                .map(|(r, t)| t - dot(&beta, r))
-                .collect();
+            let fold: Vec<usize> = idx.iter().map(|&i| folds[i]).collect();
+            let (beta, e) = fit_cue_beta(&rows, &y, &fold);
             let mut e2: Vec<f64> = e.iter().map(|x| x * x).collect();
             let cap = super::metrics::percentile(&e2, 0.995);
             e2.iter_mut().for_each(|x| *x = x.min(cap));
@@ -426,50 +525,8 @@ impl BestModel {
             .try_inverse()
             .expect("calibrated intrinsics are invertible");
         let r = ray(cam, &kinv, o.u, o.v);
-        // Per-cue ln-range estimates and their standard deviations.
-        let mut est = [0.0; 3];
-        let mut sd = [1e6; 3];
-        let mut present = [false; 3];
-        for cue in &self.cues {
-            if let Some(m) = cue.kind.measure(o) {
-                let p = cue.kind.exponent();
-                let k = cue.kind.slot();
-                est[k] = (r.base[k].ln() + dot(&cue.beta, &r.phi) - m.ln()) / p;
-                sd[k] = (cue.noise[0] + cue.noise[1] / (m * m)).sqrt() / p;
-                present[k] = true;
-            }
-        }
-        let mut cov = Matrix3::zeros();
-        for a in 0..3 {
-            for b in 0..3 {
-                let rho = if present[a] && present[b] {
-                    self.cue_corr[a * 3 + b]
-                } else if a == b {
-                    1.0
-                } else {
-                    0.0
-                };
-                cov[(a, b)] = rho * sd[a] * sd[b];
-            }
-        }
-        let first = present.iter().position(|&p| p).unwrap_or(0);
-        let (t_hat, var) = match cov.try_inverse() {
-            Some(inv) => {
-                let w = inv * Vector3::repeat(1.0);
-                let total = w.sum();
-                if total > 0.0 && total.is_finite() {
-                    let t = (0..3)
-                        .filter(|&k| present[k])
-                        .map(|k| w[k] * est[k])
-                        .sum::<f64>()
-                        / total;
-                    (t, 1.0 / total)
-                } else {
-                    (est[first], sd[first] * sd[first])
-                }
-            }
-            None => (est[first], sd[first] * sd[first]),
-        };
+        let (est, sd, present) = self.cue_estimates(&r, o);
+        let (t_hat, var) = fuse(&est, &sd, &present, &self.cue_corr);
         let sd_t = var.max(0.0).sqrt();
         let (range, range_sd) = self.range_posterior(&r.dir, t_hat, sd_t);
         let perp = range * self.bearing_sigma_rad;
@@ -500,6 +557,40 @@ impl BestModel {
             sigma,
             inputs,
             n_inputs,
+        }
+    }
+
+    /// Per-cue ln-range estimates (ln m), their standard deviations, and which cues measured.
+    fn cue_estimates(&self, r: &Ray, o: &Observation) -> ([f64; 3], [f64; 3], [bool; 3]) {
+        let mut est = [0.0; 3];
+        let mut sd = [1e6; 3];
+        let mut present = [false; 3];
+        for cue in &self.cues {
+            if let Some(m) = cue.kind.measure(o) {
+                let p = cue.kind.exponent();
+                let k = cue.kind.slot();
+                est[k] = (r.base[k].ln() + dot(&cue.beta, &r.phi) - m.ln()) / p;
+                sd[k] = (cue.noise[0] + cue.noise[1] / (m * m)).sqrt() / p;
+                present[k] = true;
+            }
+        }
+        (est, sd, present)
+    }
+
+    /// Diagnostics: each cue's range estimate (ln metres, σ) for area, width, height (None
+    /// where the cue is unused or unmeasured), and the fused one.
+    pub fn range_cues(&self, o: &Observation) -> RangeCues {
+        let kinv = self
+            .camera
+            .k
+            .try_inverse()
+            .expect("calibrated intrinsics are invertible");
+        let r = ray(&self.camera, &kinv, o.u, o.v);
+        let (est, sd, present) = self.cue_estimates(&r, o);
+        let (t, var) = fuse(&est, &sd, &present, &self.cue_corr);
+        RangeCues {
+            per_cue: [0, 1, 2].map(|k| present[k].then_some((est[k], sd[k]))),
+            fused: (t, var.max(0.0).sqrt()),
         }
     }
 
@@ -575,6 +666,38 @@ impl BestModel {
         };
         (self.camera.centre + g.dir * range, g.sigma)
     }
+}
+
+/// Generalised least squares fusion of the cues' ln-range estimates with correlation
+/// `corr` (3×3 row-major): returns (ln range, its variance).
+fn fuse(est: &[f64; 3], sd: &[f64; 3], present: &[bool; 3], corr: &[f64; 9]) -> (f64, f64) {
+    let mut cov = Matrix3::zeros();
+    for a in 0..3 {
+        for b in 0..3 {
+            let rho = if present[a] && present[b] {
+                corr[a * 3 + b]
+            } else if a == b {
+                1.0
+            } else {
+                0.0
+            };
+            cov[(a, b)] = rho * sd[a] * sd[b];
+        }
+    }
+    let first = present.iter().position(|&p| p).unwrap_or(0);
+    if let Some(inv) = cov.try_inverse() {
+        let w = inv * Vector3::repeat(1.0);
+        let total = w.sum();
+        if total > 0.0 && total.is_finite() {
+            let t = (0..3)
+                .filter(|&k| present[k])
+                .map(|k| w[k] * est[k])
+                .sum::<f64>()
+                / total;
+            return (t, 1.0 / total);
+        }
+    }
+    (est[first], sd[first] * sd[first])
 }
 
 /// Fit var = s₀ + s₁/m² to squared residuals `e2` by non-negative least squares.

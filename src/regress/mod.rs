@@ -280,8 +280,10 @@ pub fn fit(
         )));
     }
     let features = features_for(kind, reg, has_bbox);
+    // Hold out contiguous stretches of time (with guards) for σ and the model's own choices:
+    // neighbouring 25 Hz frames would make both look better than they are on new minutes.
     let every = (1.0 / training.calibration_fraction).round().max(2.0) as usize;
-    let cal = split::blocked_split(data.times, 10 * every, every, 0.0);
+    let cal = split::blocked_split(data.times, 2 * every, every, training.guard_s);
     let fit_part = data.pick(&cal.train);
     let cal_part = data.pick(&cal.validation);
     let first = fit_point(
@@ -292,25 +294,88 @@ pub fn fit(
         fit_part.view(),
         Some(cal_part.view()),
     )?;
-    let sigma = sigma::SigmaModel::calibrate(
-        &first,
-        &features,
-        &cal_part.obs,
-        &cal_part.labels,
-        training.sigma_coverage,
-    );
+    let sigma = match &first {
+        // The σ the bridge sends as covariance: calibrated on K contiguous folds of time,
+        // each predicted by a refit that did not see it, so it holds on new minutes of flight
+        // and not just on two held-out stretches.
+        PointModel::Best(b) => {
+            best_sigma_cross_fitted(b, reg, training, data).unwrap_or_else(|| {
+                sigma::SigmaModel::calibrate(
+                    &first,
+                    &features,
+                    &cal_part.obs,
+                    &cal_part.labels,
+                    training.sigma_coverage,
+                )
+            })
+        }
+        _ => sigma::SigmaModel::calibrate(
+            &first,
+            &features,
+            &cal_part.obs,
+            &cal_part.labels,
+            training.sigma_coverage,
+        ),
+    };
     let point = match first {
         // The residual correction decision made on the held-out part carries over.
         PointModel::Best(ref b) => PointModel::Best(Box::new(b.refit(&reg.best, &features, data)?)),
         _ => fit_point(kind, &features, reg, training.seed, data, None)?,
     };
     debug_assert_eq!(point.kind(), kind);
+    // `best` may have dropped cues it measured no use for.
+    let features = match &point {
+        PointModel::Best(b) => b.features.clone(),
+        _ => features,
+    };
     Ok(Model {
         regressor: kind,
         features,
         point,
         sigma,
     })
+}
+
+/// Folds of the cross-fitted σ calibration of `best`.
+const SIGMA_FOLDS: usize = 5;
+
+fn best_sigma_cross_fitted(
+    chosen: &best::BestModel,
+    reg: &RegressionSettings,
+    training: &TrainingSettings,
+    data: TrainData,
+) -> Option<sigma::SigmaModel> {
+    let mut resid = Vec::with_capacity(data.obs.len());
+    let mut shapes = Vec::with_capacity(data.obs.len());
+    for f in 0..SIGMA_FOLDS {
+        let s = split::fold_split(data.times, SIGMA_FOLDS, f, training.guard_s);
+        if s.train.len() < 20 || s.validation.is_empty() {
+            continue;
+        }
+        let part = data.pick(&s.train);
+        // A fold whose remaining flight cannot calibrate the camera (e.g. too flat once a
+        // fifth of it is gone) gives no residuals; the others still do.
+        let model = match chosen.refit(&reg.best, &chosen.features, part.view()) {
+            Ok(m) => m,
+            Err(e) => {
+                tracing::debug!("σ fold {f} skipped: {e}");
+                continue;
+            }
+        };
+        for &i in &s.validation {
+            let (p, shape) = model.predict(&data.obs[i]);
+            resid.push(p - data.labels[i]);
+            shapes.push(shape);
+        }
+    }
+    if resid.len() < 20 {
+        return None;
+    }
+    Some(sigma::SigmaModel::scaled(
+        &resid,
+        &shapes,
+        training.sigma_coverage,
+    ))
 }
 
 /// Feature row of `o` for the listed features.

@@ -52,17 +52,51 @@ pub fn calibrate_planar(
         .map(|p| Vector2::new(p.x - cx, p.y - cy))
         .collect();
     let h = homography(&plane, &centred)?;
-    // h = λ K [r1 r2 t] with K = diag(f, f, 1): solve the two constraints for x = 1/f².
+    let pose = |f: f64| pose_from_homography(&h, f, &basis, &c, width, height);
+    // Zhang's focal constraint is ill-conditioned when the out-of-plane spread or the image
+    // noise is comparable to the perspective effect (a slightly wavy flight seen from afar):
+    // it can come out negative or far off. So it is one start among focal lengths from a
+    // wide-angle lens to a long zoom (0.3–30 image widths); each is refined on a subsample
+    // and the one that reprojects best is refined on everything.
+    let w = width.max(1) as f64;
+    let probe: Vec<usize> = (0..n).step_by((n / 2000).max(1)).collect();
+    let (puv, pxyz): (Vec<_>, Vec<_>) = probe.iter().map(|&i| (uv[i], xyz[i])).unzip();
+    let best = zhang_focal(&h)
+        .into_iter()
+        .chain((0..16).map(|k| w * 0.3 * 100f64.powf(k as f64 / 15.0)))
+        .filter_map(pose)
+        .map(|cam| {
+            let cam = refine(cam, &puv, &pxyz);
+            (reprojection_cost(&cam, &puv, &pxyz), cam)
+        })
+        .min_by(|a, b| a.0.total_cmp(&b.0))?
+        .1;
+    Some(refine(best, uv, xyz))
+}
+
+/// Focal length (px) from the two orthonormality constraints on `h = λ K [r1 r2 t]` with
+/// `K = diag(f, f, 1)` (least squares in 1/f²), if they give a positive 1/f².
+fn zhang_focal(h: &Matrix3<f64>) -> Option<f64> {
     let (h1, h2) = (h.column(0), h.column(1));
     let a1 = h1[0] * h2[0] + h1[1] * h2[1];
     let b1 = h1[2] * h2[2];
     let a2 = h1[0] * h1[0] + h1[1] * h1[1] - h2[0] * h2[0] - h2[1] * h2[1];
     let b2 = h1[2] * h1[2] - h2[2] * h2[2];
     let x = -(a1 * b1 + a2 * b2) / (a1 * a1 + a2 * a2);
-    if !(x.is_finite() && x > 0.0) {
-        return None;
-    }
-    let f = 1.0 / x.sqrt();
+    (x.is_finite() && x > 0.0).then(|| 1.0 / x.sqrt())
+}
+
+/// Camera pose for focal length `f` (px) from the centred-image homography `h` of the plane
+/// spanned by the first two columns of `basis` through `c` (site NED, m).
+fn pose_from_homography(
+    h: &Matrix3<f64>,
+    f: f64,
+    basis: &Matrix3<f64>,
+    c: &Vector3<f64>,
+    width: u32,
+    height: u32,
+) -> Option<PinholeCamera> {
+    let (cx, cy) = (width as f64 / 2.0, height as f64 / 2.0);
     let kinv = Matrix3::new(1.0 / f, 0.0, 0.0, 0.0, 1.0 / f, 0.0, 0.0, 0.0, 1.0);
     let m = kinv * h;
     let mut lambda = 2.0 / (m.column(0).norm() + m.column(1).norm());
@@ -81,14 +115,24 @@ pub fn calibrate_planar(
     let r_world = rot * basis.transpose();
     let centre = c - basis * rot.transpose() * t;
     let k = Matrix3::new(f, 0.0, cx, 0.0, f, cy, 0.0, 0.0, 1.0);
-    let cam = PinholeCamera {
+    Some(PinholeCamera {
         k,
         r: Rotation3::from_matrix(&r_world),
         centre,
         width,
         height,
-    };
-    Some(refine(cam, uv, xyz))
+    })
+}
+
+/// Sum of squared reprojection errors (px²); points behind the camera count 10⁶ px² each.
+fn reprojection_cost(cam: &PinholeCamera, uv: &[Vector2<f64>], xyz: &[Vector3<f64>]) -> f64 {
+    uv.iter()
+        .zip(xyz)
+        .map(|(q, x)| match cam.project(x) {
+            Some(p) => (p.u - q.x).powi(2) + (p.v - q.y).powi(2),
+            None => 1e6,
+        })
+        .sum()
 }
 
 /// Normalised DLT homography mapping `from` (plane coordinates) to `to` (image coordinates).

@@ -108,6 +108,20 @@ impl SigmaModel {
         }
     }
 
+    /// A scaled σ from held-out residuals (prediction − truth) and the model's own σ shapes
+    /// for them.
+    pub fn scaled(resid: &[Vector3<f64>], shapes: &[Vector3<f64>], coverage: f64) -> SigmaModel {
+        let scale = [0, 1, 2].map(|k| {
+            let z: Vec<f64> = resid
+                .iter()
+                .zip(shapes)
+                .map(|(r, s)| r[k].abs() / s[k].max(1e-9))
+                .collect();
+            percentile(&z, coverage) / 1.96
+        });
+        SigmaModel::Scaled { scale }
+    }
+
     /// σ (m per axis) for observation `o`, given the point model's own σ shape if it has one.
     pub fn sigma(&self, o: &Observation, own_shape: Option<Vector3<f64>>) -> Vector3<f64> {
         let s = match self {

@@ -71,6 +71,37 @@ pub fn blocked_split(t: &[f64], blocks: usize, every: usize, guard_s: f64) -> Sp
     Split { train, validation }
 }
 
+/// Fold `fold` of `folds` contiguous time folds held out (rows in time order, equal counts),
+/// training rows closer than `guard_s` to it dropped.
+pub fn fold_split(t: &[f64], folds: usize, fold: usize, guard_s: f64) -> Split {
+    let n = t.len();
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| t[a].total_cmp(&t[b]).then(a.cmp(&b)));
+    let folds = folds.max(1);
+    let (lo, hi) = (fold * n / folds, (fold + 1) * n / folds);
+    let mut held = vec![false; n];
+    for &i in &order[lo..hi] {
+        held[i] = true;
+    }
+    let span = if lo < hi {
+        (t[order[lo]], t[order[hi - 1]])
+    } else {
+        (f64::NAN, f64::NAN)
+    };
+    let mut split = Split {
+        train: Vec::new(),
+        validation: Vec::new(),
+    };
+    for i in 0..n {
+        if held[i] {
+            split.validation.push(i);
+        } else if !(t[i] >= span.0 - guard_s && t[i] <= span.1 + guard_s) {
+            split.train.push(i);
+        }
+    }
+    split
+}
+
 /// `(rows, labels)` picked by `idx`.
 pub fn pick<T: Copy>(v: &[T], idx: &[usize]) -> Vec<T> {
     idx.iter().map(|&i| v[i]).collect()

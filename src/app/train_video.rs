@@ -1,0 +1,127 @@
+//! `train --video V --tlog T`: a video recorded separately from the telemetry. The vision
+//! front end runs over the video as fast as it decodes, the labels come from the log, and the
+//! two clocks are tied by `--video-start`/`--time-offset`, or estimated (`--align auto`).
+
+use std::path::Path;
+
+use crate::app::train::TrainInput;
+use crate::cli::TrainArgs;
+use crate::config::Settings;
+use crate::error::{Error, Result};
+use crate::features::{FeatureRow, FeatureTable};
+use crate::regress::model_file::ImageSize;
+use crate::telemetry::align::{estimate_offset, TrackPoint};
+use crate::telemetry::dataset::label_features;
+use crate::telemetry::labels::labels_from_tlog;
+use crate::vision::capture::{quiet_opencv_logging, FileOptions, FileSource};
+use crate::vision::{FrameSource, VisionPipeline};
+
+/// Every tracked frame of the video (t = file position, seconds).
+pub fn detect_video(path: &Path, settings: &Settings) -> Result<(FeatureTable, ImageSize)> {
+    quiet_opencv_logging();
+    let mut src = FileSource::open(path, FileOptions::default()).map_err(Error::from)?;
+    let info = src.info().clone();
+    let bar = crate::app::progress::bar(info.frame_count.unwrap_or(0), "detecting");
+    let mut pipe = VisionPipeline::new(&settings.vision, &settings.tracking);
+    let mut rows = Vec::new();
+    while let Some(frame) = src.next_frame().map_err(Error::from)? {
+        if let Some(o) = pipe.process(&frame)? {
+            rows.push(FeatureRow::from_track(&o));
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok((
+        FeatureTable {
+            rows,
+            has_bbox: true,
+            labelled: false,
+        },
+        ImageSize {
+            width: info.width,
+            height: info.height,
+        },
+    ))
+}
+
+/// Build the labelled training input.
+pub fn video_input(args: &TrainArgs, settings: &Settings) -> Result<TrainInput> {
+    let video = args.video.as_ref().expect("clap: --video");
+    let tlog = args.tlog.as_ref().expect("clap: --tlog requires --video");
+    let (frames, image) = detect_video(video, settings)?;
+    if frames.rows.is_empty() {
+        return Err(Error::bad_input(
+            video,
+            "the drone was never tracked in this video",
+        ));
+    }
+    let (labels, report) = labels_from_tlog(tlog, &settings.labels, args.system, None)?;
+    let given = match (args.video_start, args.time_offset) {
+        (None, None) => None,
+        (a, b) => Some(a.unwrap_or(0.0) + b.unwrap_or(0.0)),
+    };
+    let (offset, how) = match (&args.align, given) {
+        (None, Some(o)) => (o, "as given".to_string()),
+        (None, None) => return Err(Error::Usage(
+            "tie the video to the log: give --video-start UNIX_S, --time-offset S or --align auto"
+                .into(),
+        )),
+        (Some(_), _) => {
+            let track: Vec<TrackPoint> = frames
+                .rows
+                .iter()
+                .map(|r| TrackPoint {
+                    t_s: r.t,
+                    uv: nalgebra::Vector2::new(r.obs.u, r.obs.v),
+                })
+                .collect();
+            let lt = labels.track.labels();
+            let (first, last) = (
+                lt[0].t_us as f64 * 1e-6,
+                lt[lt.len() - 1].t_us as f64 * 1e-6,
+            );
+            let video_len = frames.rows.last().map(|r| r.t).unwrap_or(0.0);
+            let window = match given {
+                Some(o) => (o - args.align_window, o + args.align_window),
+                None => (first - video_len, last),
+            };
+            let lookup = |t: f64| labels.track.at((t * 1e6).round() as i64);
+            let a = estimate_offset(&track, &lookup, window, 0.25)
+                .map_err(|e| Error::bad_input(video, format!("--align auto: {e}")))?;
+            (
+                a.offset_s,
+                format!(
+                    "estimated ± {:.1} ms (1σ) from {} frames, reprojection RMS {:.2} px",
+                    a.sigma_s * 1e3,
+                    a.frames,
+                    a.rms_px
+                ),
+            )
+        }
+    };
+    let (table, stats) = label_features(&frames, &labels.track, offset);
+    if table.rows.is_empty() {
+        return Err(Error::bad_input(
+            video,
+            format!(
+                "no tracked frame falls inside the accepted labels at offset {offset:.3} s ({})",
+                labels.stats
+            ),
+        ));
+    }
+    Ok(TrainInput {
+        table,
+        origin: Some(labels.track.origin()),
+        image,
+        describe: format!(
+            "{} + {}: video start {offset:.3} (UNIX s; {how}); {} of {} tracked frames labelled; {}; tlog: {}",
+            video.display(),
+            tlog.display(),
+            stats.labelled,
+            stats.frames,
+            labels.stats,
+            report
+        ),
+        labelled_here: true,
+    })
+}
