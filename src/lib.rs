@@ -15,6 +15,7 @@ pub mod features;
 pub mod geo;
 pub mod link;
 pub mod regress;
+pub mod sitl;
 pub mod smooth;
 pub mod synth;
 pub mod telemetry;
