@@ -71,7 +71,12 @@ impl Default for ReceiverQuality {
 
 impl ReceiverQuality {
     pub(crate) fn validate(&self, c: &Check, prefix: &str) -> Result<()> {
-        c.range(&format!("{prefix}.fix_type"), self.fix_type as f64, 0.0, 8.0)?;
+        c.range(
+            &format!("{prefix}.fix_type"),
+            self.fix_type as f64,
+            0.0,
+            8.0,
+        )?;
         c.range(&format!("{prefix}.hdop"), self.hdop, 0.0, 655.0)?;
         c.range(&format!("{prefix}.vdop"), self.vdop, 0.0, 655.0)?;
         for (k, v) in [
@@ -135,7 +140,12 @@ impl Default for OutageProfile {
 
 impl OutageProfile {
     pub(crate) fn validate(&self, c: &Check, prefix: &str) -> Result<()> {
-        c.range(&format!("{prefix}.fix_type"), self.fix_type as f64, 0.0, 8.0)?;
+        c.range(
+            &format!("{prefix}.fix_type"),
+            self.fix_type as f64,
+            0.0,
+            8.0,
+        )?;
         c.range(&format!("{prefix}.hdop"), self.hdop, 0.0, 655.0)?;
         c.range(&format!("{prefix}.vdop"), self.vdop, 0.0, 655.0)?;
         for (k, v) in [
@@ -191,7 +201,9 @@ impl GnssOutage {
         };
         let (start_s, end_s) = (num(a, "start")?, num(b, "end")?);
         if end_s <= start_s {
-            return Err(format!("GNSS outage `{s}`: the end must come after the start"));
+            return Err(format!(
+                "GNSS outage `{s}`: the end must come after the start"
+            ));
         }
         Ok(GnssOutage {
             start_s,

@@ -7,6 +7,9 @@
 //! - [`trajectory`]: the flown trajectory, sampled at any time;
 //! - [`gnss`]: what the GNSS receiver reports, in good times and in outage windows.
 
+pub mod autopilot;
 pub mod gnss;
+pub mod responder;
 pub mod scenario;
 pub mod trajectory;
+pub mod vehicle;

@@ -26,10 +26,7 @@ use crate::geo::Geodetic;
 /// The scenarios compiled into the binary: (name, TOML text). `default` is what
 /// `groundcam sim` runs without `--scenario`; `short` is the CI flight.
 pub const EMBEDDED: &[(&str, &str)] = &[
-    (
-        "default",
-        include_str!("../../sitl/scenarios/default.toml"),
-    ),
+    ("default", include_str!("../../sitl/scenarios/default.toml")),
     ("short", include_str!("../../sitl/scenarios/short.toml")),
 ];
 
@@ -586,7 +583,12 @@ impl Scenario {
             let inner = e.into_inner();
             let line = inner
                 .span()
-                .map(|s| format!(" (line {})", text[..s.start.min(text.len())].matches('\n').count() + 1))
+                .map(|s| {
+                    format!(
+                        " (line {})",
+                        text[..s.start.min(text.len())].matches('\n').count() + 1
+                    )
+                })
                 .unwrap_or_default();
             Error::Config {
                 path: origin.to_string(),
@@ -607,15 +609,20 @@ impl Scenario {
         Geodetic::new(self.site.lat_deg, self.site.lon_deg, self.site.alt_m)
     }
 
-    /// The planned flight (deterministic; validated at load).
+    /// Check a scenario built or changed in code as a file is checked when it is loaded.
+    pub fn check(&self) -> Result<()> {
+        self.validate(&Check::new(&format!("<scenario {}>", self.name)))
+    }
+
+    /// The planned flight (deterministic). Plans whatever values it is given; a scenario from
+    /// a file, or one that passed [`Scenario::check`], has sane ones.
     pub fn trajectory(&self) -> Trajectory {
-        Trajectory::plan(&self.flight).expect("validated at load")
+        Trajectory::plan(&self.flight)
     }
 
     /// The outage windows resolved to seconds from the start, in file order.
-    pub fn outages(&self, traj: &Trajectory) -> Vec<GnssOutage> {
-        self.resolve_outages(traj, &Check::new("<scenario>"))
-            .expect("validated at load")
+    pub fn outages(&self, traj: &Trajectory) -> Result<Vec<GnssOutage>> {
+        self.resolve_outages(traj, &Check::new(&format!("<scenario {}>", self.name)))
     }
 
     /// The ground camera: aimed and zoomed as the `[camera]` section says, framing the
@@ -634,7 +641,8 @@ impl Scenario {
         };
         let mut cam = match c.aim_ned_m {
             Some(aim) => {
-                let cam = PinholeCamera::look_at(centre, Vector3::from(aim), 1000.0, c.width, c.height);
+                let cam =
+                    PinholeCamera::look_at(centre, Vector3::from(aim), 1000.0, c.width, c.height);
                 let f = fit_focal(&cam, &points, c.margin);
                 let mut cam = cam;
                 cam.k[(0, 0)] = f;
@@ -711,7 +719,10 @@ impl Scenario {
             return Err(c.fail("autopilot.system_id", "0 is the broadcast id; use 1..=255"));
         }
         if a.component_id == 0 {
-            return Err(c.fail("autopilot.component_id", "0 is the broadcast id; use 1..=255"));
+            return Err(c.fail(
+                "autopilot.component_id",
+                "0 is the broadcast id; use 1..=255",
+            ));
         }
         c.range("autopilot.boot_s", a.boot_s, 0.0, 3.0e6)?;
         c.range("autopilot.position_noise_m", a.position_noise_m, 0.0, 100.0)?;
@@ -722,7 +733,12 @@ impl Scenario {
             0.01,
             3600.0,
         )?;
-        c.range("autopilot.attitude_noise_rad", a.attitude_noise_rad, 0.0, 0.5)?;
+        c.range(
+            "autopilot.attitude_noise_rad",
+            a.attitude_noise_rad,
+            0.0,
+            0.5,
+        )?;
         if let Some(t) = a.reboot_at_s {
             c.range("autopilot.reboot_at_s", t, 0.0, 1.0e6)?;
         }
@@ -747,35 +763,34 @@ impl Scenario {
         let mut out = Vec::with_capacity(self.gnss_outages.len());
         for (i, o) in self.gnss_outages.iter().enumerate() {
             let key = |k: &str| format!("gnss_outage[{i}].{k}");
-            let (start, end) = match (&o.segment, o.start_s, o.end_s) {
-                (Some(name), None, None) => {
-                    let span = traj.span_named(name).ok_or_else(|| {
-                        c.fail(&key("segment"), format!("no segment is named `{name}`"))
-                    })?;
-                    (span.start_s + o.start_offset_s, span.end_s + o.end_offset_s)
-                }
-                (None, Some(a), Some(b)) => {
-                    if o.start_offset_s != 0.0 || o.end_offset_s != 0.0 {
-                        return Err(c.fail(
-                            &key("start_offset_s"),
-                            "offsets only apply to a window given by `segment`",
-                        ));
+            let (start, end) =
+                match (&o.segment, o.start_s, o.end_s) {
+                    (Some(name), None, None) => {
+                        let span = traj.span_named(name).ok_or_else(|| {
+                            c.fail(&key("segment"), format!("no segment is named `{name}`"))
+                        })?;
+                        (span.start_s + o.start_offset_s, span.end_s + o.end_offset_s)
                     }
-                    (a, b)
-                }
-                (Some(_), _, _) => {
-                    return Err(c.fail(
+                    (None, Some(a), Some(b)) => {
+                        if o.start_offset_s != 0.0 || o.end_offset_s != 0.0 {
+                            return Err(c.fail(
+                                &key("start_offset_s"),
+                                "offsets only apply to a window given by `segment`",
+                            ));
+                        }
+                        (a, b)
+                    }
+                    (Some(_), _, _) => return Err(c.fail(
                         &key("segment"),
                         "give either `segment` (with offsets) or `start_s` and `end_s`, not both",
-                    ))
-                }
-                (None, _, _) => {
-                    return Err(c.fail(
-                        &key("start_s"),
-                        "a window needs `start_s` and `end_s`, or `segment`",
-                    ))
-                }
-            };
+                    )),
+                    (None, _, _) => {
+                        return Err(c.fail(
+                            &key("start_s"),
+                            "a window needs `start_s` and `end_s`, or `segment`",
+                        ))
+                    }
+                };
             c.range(&key("start_s"), start, 0.0, 1.0e6)?;
             if !(end > start) {
                 return Err(c.fail(

@@ -29,7 +29,7 @@ fn embedded_scenarios_load_and_fit_the_time_budget() {
         let s = Scenario::embedded(name).unwrap();
         assert_eq!(&s.name, name);
         let traj = s.trajectory();
-        let outages = s.outages(&traj);
+        let outages = s.outages(&traj).unwrap();
         assert!(!outages.is_empty(), "{name}: no outage");
         // The landing is flown with GNSS lost for most of it.
         let landing = traj.span_named("landing").unwrap();
@@ -53,7 +53,10 @@ fn embedded_scenarios_load_and_fit_the_time_budget() {
         for i in 0..=(d as usize * 4) {
             let p = traj.sample(i as f64 * 0.25).position_ned_m;
             let pr = cam.project(&p).expect("in front of the camera");
-            assert!(cam.in_image(pr.u, pr.v), "{name}: {p:?} leaves the image at {pr:?}");
+            assert!(
+                cam.in_image(pr.u, pr.v),
+                "{name}: {p:?} leaves the image at {pr:?}"
+            );
         }
         assert!(s.drone.contains_key("type"));
     }
@@ -67,16 +70,22 @@ fn unknown_keys_name_file_key_and_line() {
     assert!(e.contains("sede"), "{e}");
     assert!(!e.contains('\n'), "{e}");
 
-    let e = err(&default_with(|t| t.replace("spacing_m = 26.0", "spacing = 26.0")));
+    let e = err(&default_with(|t| {
+        t.replace("spacing_m = 26.0", "spacing = 26.0")
+    }));
     assert!(e.contains("flight.segment[1]"), "{e}");
     assert!(e.contains("unknown field `spacing`"), "{e}");
     assert!(e.contains("line "), "{e}");
 
-    let e = err(&default_with(|t| t.replace("type = \"survey\"", "type = \"orbit\"")));
+    let e = err(&default_with(|t| {
+        t.replace("type = \"survey\"", "type = \"orbit\"")
+    }));
     assert!(e.contains("flight.segment[1].type"), "{e}");
     assert!(e.contains("orbit"), "{e}");
 
-    let e = err(&short_with(|t| t.replace("[autopilot]", "[autopilot]\nsysid = 3")));
+    let e = err(&short_with(|t| {
+        t.replace("[autopilot]", "[autopilot]\nsysid = 3")
+    }));
     assert!(e.contains("autopilot") && e.contains("sysid"), "{e}");
 
     // The renderer's tables are opaque: anything goes there.
@@ -100,7 +109,12 @@ fn bad_values_name_the_key() {
             "gnss_outage[0].segment",
         ),
         (
-            short_with(|t| t.replace("start_offset_s = 1.0", "start_offset_s = 1.0\nstart_s = 3.0")),
+            short_with(|t| {
+                t.replace(
+                    "start_offset_s = 1.0",
+                    "start_offset_s = 1.0\nstart_s = 3.0",
+                )
+            }),
             "gnss_outage[0].segment",
         ),
         (
@@ -150,7 +164,7 @@ fn absolute_windows_and_fixed_camera() {
     });
     let s = Scenario::from_toml_str(&text, "x.toml").unwrap();
     let traj = s.trajectory();
-    let o = &s.outages(&traj)[0];
+    let o = &s.outages(&traj).unwrap()[0];
     assert_eq!((o.start_s, o.end_s), (2.0, 4.5));
     assert_eq!(o.profile.fix_type, 3);
     assert!(o.profile.silent);

@@ -129,7 +129,8 @@ impl Kernel {
         } else if x >= h {
             1.0
         } else {
-            (x + h) / (2.0 * h) + (std::f64::consts::PI * x / h).sin() / (2.0 * std::f64::consts::PI)
+            (x + h) / (2.0 * h)
+                + (std::f64::consts::PI * x / h).sin() / (2.0 * std::f64::consts::PI)
         }
     }
     /// ∫G₀: 0 → x (the window is symmetric).
@@ -295,12 +296,12 @@ pub fn validate_flight(f: &FlightSection, c: &Check) -> Result<Trajectory> {
             }
         }
     }
-    Ok(Trajectory::plan(f).expect("values checked above"))
+    Ok(Trajectory::plan(f))
 }
 
 impl Trajectory {
-    /// Plan and smooth a flight. Fails only on values [`validate_flight`] rejects.
-    pub fn plan(f: &FlightSection) -> std::result::Result<Trajectory, String> {
+    /// Plan and smooth a flight (any values; [`validate_flight`] rejects senseless ones).
+    pub fn plan(f: &FlightSection) -> Trajectory {
         let limits = Limits {
             max_speed_mps: f.max_speed_mps,
             max_accel_mps2: f.max_accel_mps2,
@@ -317,9 +318,9 @@ impl Trajectory {
         // closer together than the window add up).
         let mut dv_max = limits.max_accel_mps2 * (1.0 - REFERENCE_ACCEL_SHARE) * kernel.h * 2.0;
         for _ in 0..12 {
-            let traj = plan_once(f, limits, kernel, dv_max)?;
+            let traj = plan_once(f, limits, kernel, dv_max);
             if traj.peak_acceleration(0.02) <= limits.max_accel_mps2 * 1.0005 {
-                return Ok(traj);
+                return traj;
             }
             dv_max *= 0.7;
         }
@@ -395,10 +396,7 @@ impl Trajectory {
     }
 
     fn segment_at(&self, t: f64) -> usize {
-        self.spans
-            .iter()
-            .rposition(|s| t >= s.start_s)
-            .unwrap_or(0)
+        self.spans.iter().rposition(|s| t >= s.start_s).unwrap_or(0)
     }
 
     /// Position, velocity, acceleration.
@@ -518,12 +516,7 @@ struct Planner {
     yaw_events: Vec<(f64, f64)>,
 }
 
-fn plan_once(
-    f: &FlightSection,
-    limits: Limits,
-    kernel: Kernel,
-    dv_max: f64,
-) -> std::result::Result<Trajectory, String> {
+fn plan_once(f: &FlightSection, limits: Limits, kernel: Kernel, dv_max: f64) -> Trajectory {
     let mut pl = Planner {
         limits,
         dv_max,
@@ -674,7 +667,7 @@ fn plan_once(
     if let Some(last) = spans.last_mut() {
         last.end_s = duration_s;
     }
-    Ok(Trajectory {
+    Trajectory {
         start: Vector3::from(f.start_ned_m),
         yaw0: f.start_yaw_deg.to_radians(),
         events: pl.events,
@@ -686,7 +679,7 @@ fn plan_once(
         drag_per_s: f.drag_per_s,
         wind: Vector3::from(f.wind_ned_mps),
         limits,
-    })
+    }
 }
 
 impl Planner {

@@ -71,7 +71,6 @@ fn mission() -> Trajectory {
         },
         landing(),
     ]))
-    .unwrap()
 }
 
 /// Sample the whole flight (and a little beyond) every `step` seconds.
@@ -112,7 +111,7 @@ fn kernel_integrals_are_consistent_and_continuous() {
 
 #[test]
 fn a_goto_starts_and_ends_at_rest_exactly_where_planned() {
-    let t = Trajectory::plan(&flight(vec![goto([30.0, 40.0, -10.0], Some(6.0))])).unwrap();
+    let t = Trajectory::plan(&flight(vec![goto([30.0, 40.0, -10.0], Some(6.0))]));
     let s0 = t.sample(0.0);
     assert!((s0.position_ned_m - Vector3::new(0.0, 0.0, -0.2)).norm() < 1e-9);
     assert!(s0.velocity_ned_mps.norm() < 1e-9);
@@ -145,9 +144,17 @@ fn the_flown_motion_respects_speed_acceleration_and_yaw_rate_limits() {
     let mut peak_a: f64 = 0.0;
     for s in &all {
         let v = s.velocity_ned_mps;
-        assert!(v.xy().norm() <= lim.max_speed_mps + 1e-9, "speed {v:?} at {}", s.t_s);
+        assert!(
+            v.xy().norm() <= lim.max_speed_mps + 1e-9,
+            "speed {v:?} at {}",
+            s.t_s
+        );
         assert!(-v.z <= lim.max_climb_mps + 1e-9, "climb {v:?} at {}", s.t_s);
-        assert!(v.z <= lim.max_descent_mps + 1e-9, "descent {v:?} at {}", s.t_s);
+        assert!(
+            v.z <= lim.max_descent_mps + 1e-9,
+            "descent {v:?} at {}",
+            s.t_s
+        );
         peak_a = peak_a.max(s.acceleration_ned_mps2.norm());
         assert!(t.yaw_rate(s.t_s).abs() <= lim.max_yaw_rate_rps + 1e-9);
     }
@@ -168,8 +175,16 @@ fn motion_and_attitude_are_continuous() {
         let da = (b.acceleration_ned_mps2 - a.acceleration_ned_mps2).norm();
         assert!(da < 0.02, "acceleration jumps by {da} at {}", a.t_s);
         assert!((b.roll_rad - a.roll_rad).abs() < 0.005, "roll at {}", a.t_s);
-        assert!((b.pitch_rad - a.pitch_rad).abs() < 0.005, "pitch at {}", a.t_s);
-        assert!(wrap_pi(b.yaw_rad - a.yaw_rad).abs() < 0.005, "yaw at {}", a.t_s);
+        assert!(
+            (b.pitch_rad - a.pitch_rad).abs() < 0.005,
+            "pitch at {}",
+            a.t_s
+        );
+        assert!(
+            wrap_pi(b.yaw_rad - a.yaw_rad).abs() < 0.005,
+            "yaw at {}",
+            a.t_s
+        );
     }
 }
 
@@ -191,9 +206,11 @@ fn survey_covers_every_height_and_lines_across_the_area() {
     }
     // The lines reach both ends of the area in both axes (corners are cut by < 2 m).
     let (mut nmin, mut nmax, mut emin, mut emax) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    let on_pattern = inside
-        .iter()
-        .filter(|s| [4.0, 12.0].iter().any(|h| (-s.position_ned_m.z - h).abs() < 0.05));
+    let on_pattern = inside.iter().filter(|s| {
+        [4.0, 12.0]
+            .iter()
+            .any(|h| (-s.position_ned_m.z - h).abs() < 0.05)
+    });
     for s in on_pattern {
         let p = s.position_ned_m;
         nmin = nmin.min(p.x);
@@ -213,7 +230,11 @@ fn landing_touches_down_on_the_pad_and_never_below_it() {
     assert_eq!(span.phase, Phase::Approach);
     let all = samples(&t, 0.01);
     for s in &all {
-        assert!(s.position_ned_m.z <= -0.2 + 1e-9, "below the pad at {}", s.t_s);
+        assert!(
+            s.position_ned_m.z <= -0.2 + 1e-9,
+            "below the pad at {}",
+            s.t_s
+        );
     }
     let end = t.sample(t.duration_s());
     assert!((end.position_ned_m - Vector3::new(12.0, 3.0, -0.2)).norm() < 1e-6);
@@ -223,7 +244,11 @@ fn landing_touches_down_on_the_pad_and_never_below_it() {
         let h = -s.position_ned_m.z;
         assert!(s.velocity_ned_mps.z <= 1.5 + 1e-9);
         if h < 2.0 {
-            assert!(s.velocity_ned_mps.z <= 0.6 + 1e-9, "{} m/s at {h} m", s.velocity_ned_mps.z);
+            assert!(
+                s.velocity_ned_mps.z <= 0.6 + 1e-9,
+                "{} m/s at {h} m",
+                s.velocity_ned_mps.z
+            );
         }
     }
     // On the ground at the start and after touchdown only.
@@ -238,7 +263,7 @@ fn landing_touches_down_on_the_pad_and_never_below_it() {
 fn attitude_follows_the_thrust_vector() {
     let mut f = flight(vec![goto([60.0, 0.0, -0.2], Some(8.0))]);
     f.start_on_ground = false;
-    let t = Trajectory::plan(&f).unwrap();
+    let t = Trajectory::plan(&f);
     // Peak acceleration north: pitch nose-down by atan(a/g), no roll.
     let s = (0..2000)
         .map(|i| t.sample(i as f64 * 0.005))
@@ -250,7 +275,10 @@ fn attitude_follows_the_thrust_vector() {
         })
         .unwrap();
     let expect = -(s.acceleration_ned_mps2.x / GRAVITY).atan();
-    assert!(s.pitch_rad < -0.1 && (s.pitch_rad - expect).abs() < 1e-6, "{s:?}");
+    assert!(
+        s.pitch_rad < -0.1 && (s.pitch_rad - expect).abs() < 1e-6,
+        "{s:?}"
+    );
     assert!(s.roll_rad.abs() < 1e-9);
     assert!(s.yaw_rad.abs() < 1e-9);
 
@@ -264,10 +292,14 @@ fn attitude_follows_the_thrust_vector() {
     }];
     f.drag_per_s = 0.3;
     f.wind_ned_mps = [0.0, -5.0, 0.0]; // air moving west: blowing from the east
-    let t = Trajectory::plan(&f).unwrap();
+    let t = Trajectory::plan(&f);
     let s = t.sample(1.0);
     let expect = (0.3 * 5.0 / GRAVITY).atan();
-    assert!((s.roll_rad - expect).abs() < 1e-9, "{} vs {expect}", s.roll_rad);
+    assert!(
+        (s.roll_rad - expect).abs() < 1e-9,
+        "{} vs {expect}",
+        s.roll_rad
+    );
 }
 
 #[test]
@@ -282,21 +314,32 @@ fn yaw_follows_the_track_and_turns_at_the_rate_limit() {
         },
     ]);
     f.start_on_ground = false;
-    let t = Trajectory::plan(&f).unwrap();
+    let t = Trajectory::plan(&f);
     // Cruising east: yaw 90°.
     let mid = (0..4000)
         .map(|i| t.sample(i as f64 * 0.01))
         .find(|s| s.position_ned_m.y > 20.0)
         .unwrap();
-    assert!((mid.yaw_rad - std::f64::consts::FRAC_PI_2).abs() < 1e-9, "{mid:?}");
+    assert!(
+        (mid.yaw_rad - std::f64::consts::FRAC_PI_2).abs() < 1e-9,
+        "{mid:?}"
+    );
     // The body yaw rate while turning level equals the yaw rate.
     let turning = (0..8000)
         .map(|i| t.sample(i as f64 * 0.005))
-        .max_by(|a, b| t.yaw_rate(a.t_s).abs().partial_cmp(&t.yaw_rate(b.t_s).abs()).unwrap())
+        .max_by(|a, b| {
+            t.yaw_rate(a.t_s)
+                .abs()
+                .partial_cmp(&t.yaw_rate(b.t_s).abs())
+                .unwrap()
+        })
         .unwrap();
     let rate = t.yaw_rate(turning.t_s);
     assert!((rate.abs() - 60f64.to_radians()).abs() < 0.02, "{rate}");
-    assert!((turning.body_rates_rps.z - rate).abs() < 0.01, "{turning:?}");
+    assert!(
+        (turning.body_rates_rps.z - rate).abs() < 0.01,
+        "{turning:?}"
+    );
     let end = t.sample(t.duration_s());
     assert!(wrap_pi(end.yaw_rad + std::f64::consts::FRAC_PI_2).abs() < 1e-9);
 }
@@ -314,9 +357,19 @@ fn planning_is_deterministic() {
 
 #[test]
 fn wrap_pi_range() {
-    for a in [-10.0, -std::f64::consts::PI, 0.0, 3.0, std::f64::consts::PI, 7.0] {
+    for a in [
+        -10.0,
+        -std::f64::consts::PI,
+        0.0,
+        3.0,
+        std::f64::consts::PI,
+        7.0,
+    ] {
         let w = wrap_pi(a);
-        assert!(w > -std::f64::consts::PI && w <= std::f64::consts::PI, "{a} -> {w}");
+        assert!(
+            w > -std::f64::consts::PI && w <= std::f64::consts::PI,
+            "{a} -> {w}"
+        );
         let turns = (w - a) / std::f64::consts::TAU;
         assert!((turns - turns.round()).abs() < 1e-9, "{a} -> {w}");
     }
@@ -330,7 +383,10 @@ fn print_embedded_timing() {
         let t = s.trajectory();
         println!("{name}: {:.1} s", t.duration_s());
         for sp in t.spans() {
-            println!("  {:?} {} {:.1}..{:.1}", sp.name, sp.kind, sp.start_s, sp.end_s);
+            println!(
+                "  {:?} {} {:.1}..{:.1}",
+                sp.name, sp.kind, sp.start_s, sp.end_s
+            );
         }
     }
 }
@@ -343,6 +399,9 @@ fn scratch_timing() {
     let t = s.trajectory();
     println!("total {:.1} s", t.duration_s());
     for sp in t.spans() {
-        println!("  {:?} {} {:.1}..{:.1}", sp.name, sp.kind, sp.start_s, sp.end_s);
+        println!(
+            "  {:?} {} {:.1}..{:.1}",
+            sp.name, sp.kind, sp.start_s, sp.end_s
+        );
     }
 }

@@ -1,0 +1,690 @@
+//! A simulated ArduPilot copter: a pure state machine that, given the time, emits the
+//! telemetry an ArduCopter streams about a truth trajectory, answers a companion's commands,
+//! and records what the companion sends.
+//!
+//! Streams (rates from `[autopilot.rates_hz]`, changed by MAV_CMD_SET_MESSAGE_INTERVAL):
+//! HEARTBEAT (quadrotor, ArduPilotMega, armed while flying, AUTO or LAND), GPS_RAW_INT (RTK
+//! fixed, degraded in outage windows by [`super::gnss`]), GLOBAL_POSITION_INT (the EKF's
+//! estimate: truth + correlated noise, drifting while it dead-reckons through an outage),
+//! ATTITUDE, EKF_STATUS_REPORT (GPS-glitch flag in outages), SYSTEM_TIME, GPS_GLOBAL_ORIGIN
+//! (once when the origin is set, and on request). Commands: see [`super::responder`].
+//!
+//! Field knowledge modelled:
+//! - The EKF origin is set from GNSS at the first good fix after boot, at the vehicle's
+//!   position then; it is lost on reboot and set again from GNSS (or by SET_GPS_GLOBAL_ORIGIN
+//!   while the vehicle has none).
+//! - A reboot is silent for `reboot_silence_s`; then `time_boot_ms` restarts from 0, stream
+//!   intervals requested before are forgotten and the EKF is back on source set 1.
+//! - GLOBAL_POSITION_INT is lat/lon/alt AMSL in degE7/mm with `relative_alt` above home (the
+//!   arming point), velocities in cm/s NED, heading in cdeg.
+//!
+//! Times: vehicle µs since the flight start; `time_boot_ms` counts from the last boot
+//! (`boot_s` before the start at first). Randomness: a ChaCha8 stream seeded by the
+//! scenario, drawn in emission order only, so a run is reproducible given the seed.
+
+use std::sync::Arc;
+
+use mavlink::MavHeader;
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+
+use super::gnss::{
+    degrade_ekf_status, degrade_gps_raw, healthy_ekf_flags, outage_at, GnssOutage, HeldFix,
+    ReceiverQuality,
+};
+use super::responder::{respond, CommandTarget, Effect, Interval, GPS_GLOBAL_ORIGIN_ID};
+use super::scenario::{AutopilotSection, OriginMode, Scenario};
+use super::trajectory::{Phase, TruthSource, TruthState};
+use super::vehicle::{BridgeRecord, Heard, Outgoing, ReceivedVision, SimVehicle};
+use crate::geo::autopilot::{EkfFrame, NedConvention, SiteToEkf};
+use crate::geo::{Geodetic, LocalNed};
+use crate::link::apm::{self, EkfStatusFlags, MavMessage};
+use crate::link::framing::{FrameEncoder, RawFrame};
+
+/// Message ids the simulated autopilot can send.
+pub const HEARTBEAT: u32 = 0;
+pub const SYSTEM_TIME: u32 = 2;
+pub const GPS_RAW_INT: u32 = 24;
+pub const ATTITUDE: u32 = 30;
+pub const GLOBAL_POSITION_INT: u32 = 33;
+pub const EKF_STATUS_REPORT: u32 = 193;
+
+/// Everything the simulated autopilot needs besides the truth.
+#[derive(Debug, Clone)]
+pub struct AutopilotConfig {
+    /// Site NED origin (AMSL altitude).
+    pub site: Geodetic,
+    /// Geoid height above the ellipsoid, metres.
+    pub geoid_separation_m: f64,
+    pub autopilot: AutopilotSection,
+    /// The receiver outside outages.
+    pub gnss: ReceiverQuality,
+    /// Outage windows, seconds from the start.
+    pub outages: Vec<GnssOutage>,
+    /// UNIX µs of vehicle time 0 (SYSTEM_TIME).
+    pub start_unix_us: u64,
+    pub seed: u64,
+}
+
+impl AutopilotConfig {
+    /// The configuration a scenario describes (outages resolved against its trajectory).
+    pub fn from_scenario(s: &Scenario, outages: Vec<GnssOutage>) -> AutopilotConfig {
+        AutopilotConfig {
+            site: s.site_origin(),
+            geoid_separation_m: s.site.geoid_separation_m,
+            autopilot: s.autopilot.clone(),
+            gnss: s.gnss.clone(),
+            outages,
+            start_unix_us: (s.start_unix_s * 1e6) as u64,
+            seed: s.seed,
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+struct Stream {
+    id: u32,
+    default_us: Option<u64>,
+    interval_us: Option<u64>,
+    next_due: u64,
+}
+
+fn interval_of(hz: f64) -> Option<u64> {
+    (hz > 0.0).then(|| (1e6 / hz).round().max(1.0) as u64)
+}
+
+/// The simulated vehicle.
+pub struct SimAutopilot {
+    cfg: AutopilotConfig,
+    truth: Arc<dyn TruthSource>,
+    site: LocalNed,
+    encoder: FrameEncoder,
+    streams: Vec<Stream>,
+    /// Vehicle µs of the last boot (negative: before the start).
+    boot_at_us: i64,
+    reboot_at_us: Option<u64>,
+    silent_until_us: u64,
+    origin: Option<Geodetic>,
+    origin_log: Vec<(u64, Option<Geodetic>)>,
+    source_set: u8,
+    source_set_log: Vec<(u64, u8)>,
+    home: Geodetic,
+    rng: ChaCha8Rng,
+    ekf_noise: Vector3<f64>,
+    last_ekf_us: Option<u64>,
+    gps_error: Vector3<f64>,
+    last_gps_us: Option<u64>,
+    drift_dirs: Vec<f64>,
+    held: Option<HeldFix>,
+    end_us: u64,
+    record: BridgeRecord,
+    reboots: Vec<u64>,
+}
+
+impl std::fmt::Debug for SimAutopilot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SimAutopilot")
+            .field("origin", &self.origin)
+            .field("source_set", &self.source_set)
+            .field("end_us", &self.end_us)
+            .finish()
+    }
+}
+
+impl SimAutopilot {
+    /// A vehicle flying `truth` as `cfg` says, booted `boot_s` before vehicle time 0.
+    pub fn new(cfg: AutopilotConfig, truth: Arc<dyn TruthSource>) -> SimAutopilot {
+        let streams = cfg
+            .autopilot
+            .rates_hz
+            .by_id()
+            .iter()
+            .map(|&(id, hz)| Stream {
+                id,
+                default_us: interval_of(hz),
+                interval_us: interval_of(hz),
+                next_due: 0,
+            })
+            .collect();
+        let site = LocalNed::new(cfg.site);
+        let home = site.geodetic(&truth.truth(0.0).position_ned_m);
+        let mut dir_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5eed_d1f7);
+        let drift_dirs = cfg
+            .outages
+            .iter()
+            .map(|_| dir_rng.gen_range(-std::f64::consts::PI..std::f64::consts::PI))
+            .collect();
+        let end_us = ((truth.duration_s() + cfg.autopilot.linger_s) * 1e6) as u64;
+        SimAutopilot {
+            boot_at_us: -(cfg.autopilot.boot_s * 1e6) as i64,
+            reboot_at_us: cfg.autopilot.reboot_at_s.map(|s| (s * 1e6) as u64),
+            silent_until_us: 0,
+            origin: None,
+            origin_log: Vec::new(),
+            source_set: 1,
+            source_set_log: vec![(0, 1)],
+            home,
+            rng: ChaCha8Rng::seed_from_u64(cfg.seed),
+            ekf_noise: Vector3::zeros(),
+            last_ekf_us: None,
+            gps_error: Vector3::zeros(),
+            last_gps_us: None,
+            drift_dirs,
+            held: None,
+            end_us,
+            record: BridgeRecord::default(),
+            reboots: Vec::new(),
+            encoder: FrameEncoder::new(),
+            streams,
+            site,
+            truth,
+            cfg,
+        }
+    }
+
+    /// The vehicle of a scenario, flying its trajectory. Fails only for a scenario changed
+    /// in code into an invalid one (files are checked when loaded).
+    pub fn from_scenario(s: &Scenario) -> crate::Result<SimAutopilot> {
+        s.check()?;
+        let traj = s.trajectory();
+        let outages = s.outages(&traj)?;
+        Ok(SimAutopilot::new(
+            AutopilotConfig::from_scenario(s, outages),
+            Arc::new(traj),
+        ))
+    }
+
+    /// What the bridge sent so far.
+    pub fn record(&self) -> &BridgeRecord {
+        &self.record
+    }
+
+    /// Take the record out (leaves an empty one).
+    pub fn take_record(&mut self) -> BridgeRecord {
+        std::mem::take(&mut self.record)
+    }
+
+    /// The current EKF origin.
+    pub fn origin(&self) -> Option<Geodetic> {
+        self.origin
+    }
+
+    /// Every change of the EKF origin: (vehicle µs, new origin or none).
+    pub fn origin_log(&self) -> &[(u64, Option<Geodetic>)] {
+        &self.origin_log
+    }
+
+    /// The EKF source set in use (1..3).
+    pub fn source_set(&self) -> u8 {
+        self.source_set
+    }
+
+    /// Every change of the source set: (vehicle µs, set), starting with (0, 1).
+    pub fn source_set_log(&self) -> &[(u64, u8)] {
+        &self.source_set_log
+    }
+
+    /// Vehicle µs of every reboot so far.
+    pub fn reboots(&self) -> &[u64] {
+        &self.reboots
+    }
+
+    /// The outage windows.
+    pub fn outages(&self) -> &[GnssOutage] {
+        &self.cfg.outages
+    }
+
+    /// Is GNSS inside an outage window at vehicle µs `t_us`?
+    pub fn in_outage(&self, t_us: u64) -> bool {
+        outage_at(&self.cfg.outages, t_us as f64 * 1e-6).is_some()
+    }
+
+    /// Vehicle µs after which nothing more is streamed.
+    pub fn end_us(&self) -> u64 {
+        self.end_us
+    }
+
+    /// The truth at `t_s` seconds.
+    pub fn truth(&self, t_s: f64) -> TruthState {
+        self.truth.truth(t_s)
+    }
+
+    /// The true position at `t_s` as NED metres about `origin` in ArduPilot's convention
+    /// (what a perfect VISION_POSITION_ESTIMATE would carry).
+    pub fn truth_in_ekf(&self, t_s: f64, origin: Geodetic) -> Vector3<f64> {
+        SiteToEkf::new(
+            self.cfg.site,
+            EkfFrame::new(origin, NedConvention::ArduPilot),
+        )
+        .point(&self.truth.truth(t_s).position_ned_m)
+    }
+
+    fn time_boot_ms(&self, t_us: u64) -> u32 {
+        ((t_us as i64 - self.boot_at_us).max(0) / 1000) as u32
+    }
+
+    fn time_boot_us(&self, t_us: u64) -> u64 {
+        (t_us as i64 - self.boot_at_us).max(0) as u64
+    }
+
+    fn gauss(&mut self) -> f64 {
+        self.rng.sample(StandardNormal)
+    }
+
+    /// GNSS good enough for the EKF to set its origin from it.
+    fn gnss_usable(&self, t_s: f64) -> bool {
+        match outage_at(&self.cfg.outages, t_s) {
+            None => self.cfg.gnss.fix_type >= 3,
+            Some((o, _)) => !o.profile.silent && o.profile.fix_type >= 3,
+        }
+    }
+
+    fn set_origin(&mut self, t_us: u64, origin: Option<Geodetic>) {
+        self.origin = origin;
+        self.origin_log.push((t_us, origin));
+    }
+
+    fn maybe_set_origin(&mut self, t_us: u64, out: &mut Vec<Outgoing>) {
+        if self.origin.is_some()
+            || self.cfg.autopilot.ekf_origin != OriginMode::FirstFix
+            || !self.gnss_usable(t_us as f64 * 1e-6)
+        {
+            return;
+        }
+        let p = self.truth.truth(t_us as f64 * 1e-6).position_ned_m;
+        let g = self.site.geodetic(&p);
+        // The origin is stored as MAVLink integers: round it the same way here.
+        let g = Geodetic::from_mavlink(
+            (g.lat_deg * 1e7).round() as i32,
+            (g.lon_deg * 1e7).round() as i32,
+            (g.alt_m * 1e3).round() as i32,
+        );
+        self.set_origin(t_us, Some(g));
+        if let Some(m) = self.build(GPS_GLOBAL_ORIGIN_ID, t_us) {
+            self.emit(t_us, m, out);
+        }
+    }
+
+    fn reboot(&mut self, t_us: u64) {
+        let silence = (self.cfg.autopilot.reboot_silence_s * 1e6) as u64;
+        self.reboots.push(t_us);
+        self.silent_until_us = t_us + silence;
+        self.boot_at_us = self.silent_until_us as i64;
+        for s in &mut self.streams {
+            s.interval_us = s.default_us;
+            s.next_due = self.silent_until_us;
+        }
+        self.set_origin(t_us, None);
+        self.source_set = 1;
+        self.source_set_log.push((t_us, 1));
+        self.held = None;
+        self.last_gps_us = None;
+    }
+
+    fn emit(&mut self, t_us: u64, message: MavMessage, out: &mut Vec<Outgoing>) {
+        let a = &self.cfg.autopilot;
+        let raw = self
+            .encoder
+            .encode(a.system_id, a.component_id, &message, false);
+        out.push(Outgoing {
+            due_us: t_us,
+            frame: RawFrame::from_v2_raw(&raw),
+            message,
+        });
+    }
+
+    /// The next scheduled event: a reboot (`None` index) or a stream, at its time.
+    fn next_event(&self) -> Option<(u64, Option<usize>)> {
+        let stream = self
+            .streams
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| s.interval_us.is_some())
+            .min_by_key(|(i, s)| (s.next_due, *i))
+            .map(|(i, s)| (s.next_due, Some(i)));
+        let reboot = self.reboot_at_us.map(|t| (t, None));
+        let next = match (stream, reboot) {
+            (Some(s), Some(r)) => Some(if r.0 <= s.0 { r } else { s }),
+            (s, r) => s.or(r),
+        };
+        next.filter(|(t, _)| *t < self.end_us)
+    }
+
+    fn build(&mut self, id: u32, t_us: u64) -> Option<MavMessage> {
+        let t_s = t_us as f64 * 1e-6;
+        match id {
+            HEARTBEAT => Some(self.heartbeat(t_s)),
+            SYSTEM_TIME => Some(MavMessage::SYSTEM_TIME(apm::SYSTEM_TIME_DATA {
+                time_unix_usec: self.cfg.start_unix_us + t_us,
+                time_boot_ms: self.time_boot_ms(t_us),
+            })),
+            GPS_RAW_INT => self.gps_raw(t_us),
+            ATTITUDE => Some(self.attitude(t_us)),
+            GLOBAL_POSITION_INT => Some(self.global_position(t_us)),
+            EKF_STATUS_REPORT => Some(self.ekf_status(t_s)),
+            GPS_GLOBAL_ORIGIN_ID => self.origin.map(|o| {
+                MavMessage::GPS_GLOBAL_ORIGIN(apm::GPS_GLOBAL_ORIGIN_DATA {
+                    latitude: (o.lat_deg * 1e7).round() as i32,
+                    longitude: (o.lon_deg * 1e7).round() as i32,
+                    altitude: (o.alt_m * 1e3).round() as i32,
+                    time_usec: self.time_boot_us(t_us),
+                })
+            }),
+            _ => None,
+        }
+    }
+
+    fn heartbeat(&self, t_s: f64) -> MavMessage {
+        use apm::MavModeFlag as F;
+        let armed = (0.0..self.truth.duration_s()).contains(&t_s);
+        let landing = self.truth.truth(t_s).phase == Phase::Approach;
+        let mut base = F::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | F::MAV_MODE_FLAG_STABILIZE_ENABLED;
+        // ArduCopter flags AUTO (and the other navigation modes) as guided; LAND is not.
+        let mode = if landing {
+            apm::CopterMode::COPTER_MODE_LAND
+        } else {
+            base |= F::MAV_MODE_FLAG_GUIDED_ENABLED;
+            apm::CopterMode::COPTER_MODE_AUTO
+        };
+        if armed {
+            base |= F::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        MavMessage::HEARTBEAT(apm::HEARTBEAT_DATA {
+            custom_mode: mode as u32,
+            mavtype: apm::MavType::MAV_TYPE_QUADROTOR,
+            autopilot: apm::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            base_mode: base,
+            system_status: if armed {
+                apm::MavState::MAV_STATE_ACTIVE
+            } else {
+                apm::MavState::MAV_STATE_STANDBY
+            },
+            mavlink_version: 3,
+        })
+    }
+
+    fn gps_raw(&mut self, t_us: u64) -> Option<MavMessage> {
+        let t_s = t_us as f64 * 1e-6;
+        let outage = outage_at(&self.cfg.outages, t_s).map(|(o, since)| (o.profile.clone(), since));
+        if let Some((p, _)) = &outage {
+            if p.silent {
+                return None;
+            }
+            // No receiver at all: ArduPilot sends GPS_RAW_INT at 1 Hz only.
+            if p.fix_type == 0 && self.last_gps_us.is_some_and(|l| t_us < l + 1_000_000) {
+                return None;
+            }
+        }
+        let truth = self.truth.truth(t_s);
+        let q = self.cfg.gnss.clone();
+        let noise = Vector3::new(
+            self.gauss() * q.position_noise_m,
+            self.gauss() * q.position_noise_m,
+            self.gauss() * q.altitude_noise_m,
+        );
+        // A degraded fix that still reports positions wanders with its accuracy.
+        let dt = self.last_gps_us.map_or(0.2, |l| (t_us - l) as f64 * 1e-6);
+        let decay = (-dt / 5.0).exp();
+        let sigma = match &outage {
+            Some((p, since)) if !p.holds_position() => p.accuracy_m(*since).0 / 2.0,
+            _ => 0.0,
+        };
+        let drive = sigma * (1.0 - decay * decay).sqrt();
+        self.gps_error = Vector3::new(
+            self.gps_error.x * decay + drive * self.gauss(),
+            self.gps_error.y * decay + drive * self.gauss(),
+            self.gps_error.z * decay + 1.5 * drive * self.gauss(),
+        );
+        if sigma == 0.0 {
+            self.gps_error = Vector3::zeros();
+        }
+        self.last_gps_us = Some(t_us);
+        let g = self
+            .site
+            .geodetic(&(truth.position_ned_m + noise + self.gps_error));
+        let v = truth.velocity_ned_mps;
+        let speed = v.xy().norm();
+        let alt = (g.alt_m * 1e3).round() as i32;
+        let wander = (1.3 * (t_s * std::f64::consts::TAU / 47.0).sin()).round() as i32;
+        let mut m = apm::GPS_RAW_INT_DATA {
+            time_usec: self.time_boot_us(t_us),
+            lat: (g.lat_deg * 1e7).round() as i32,
+            lon: (g.lon_deg * 1e7).round() as i32,
+            alt,
+            eph: (q.hdop * 100.0).round() as u16,
+            epv: (q.vdop * 100.0).round() as u16,
+            vel: (speed * 100.0).round().min(65_534.0) as u16,
+            cog: centidegrees(v.y.atan2(v.x)),
+            fix_type: super::gnss::fix_type(q.fix_type),
+            satellites_visible: (q.satellites as i32 + wander).clamp(0, 254) as u8,
+            alt_ellipsoid: alt + (self.cfg.geoid_separation_m * 1e3).round() as i32,
+            h_acc: (q.h_acc_m * 1e3).round() as u32,
+            v_acc: (q.v_acc_m * 1e3).round() as u32,
+            vel_acc: (q.vel_acc_mps * 1e3).round() as u32,
+            hdg_acc: 0,
+            yaw: 0,
+        };
+        match &outage {
+            Some((p, since)) => degrade_gps_raw(&mut m, p, *since, self.held.as_ref()),
+            None => {
+                self.held = Some(HeldFix {
+                    lat: m.lat,
+                    lon: m.lon,
+                    alt: m.alt,
+                    alt_ellipsoid: m.alt_ellipsoid,
+                    time_usec: m.time_usec,
+                })
+            }
+        }
+        Some(MavMessage::GPS_RAW_INT(m))
+    }
+
+    /// The EKF's position error: correlated noise plus the dead-reckoning drift of outages.
+    fn ekf_error(&mut self, t_us: u64) -> Vector3<f64> {
+        let a = &self.cfg.autopilot;
+        let dt = self.last_ekf_us.map_or(1e3, |l| (t_us - l) as f64 * 1e-6);
+        let decay = (-dt / a.noise_time_constant_s).exp();
+        let drive = (1.0 - decay * decay).sqrt();
+        let (sh, sv) = (a.position_noise_m, a.altitude_noise_m);
+        let w = Vector3::new(self.gauss() * sh, self.gauss() * sh, self.gauss() * sv);
+        self.ekf_noise = self.ekf_noise * decay + w * drive;
+        self.last_ekf_us = Some(t_us);
+        let t_s = t_us as f64 * 1e-6;
+        let mut drift = Vector3::zeros();
+        for (o, dir) in self.cfg.outages.iter().zip(&self.drift_dirs) {
+            let dist = if t_s < o.start_s {
+                0.0
+            } else if t_s < o.end_s {
+                o.profile.ekf_drift_mps * (t_s - o.start_s)
+            } else {
+                // GNSS back: the EKF pulls the estimate in within about a second.
+                o.profile.ekf_drift_mps * (o.end_s - o.start_s) * (-(t_s - o.end_s)).exp()
+            };
+            drift += Vector3::new(dir.cos(), dir.sin(), 0.0) * dist;
+        }
+        self.ekf_noise + drift
+    }
+
+    fn global_position(&mut self, t_us: u64) -> MavMessage {
+        let t_s = t_us as f64 * 1e-6;
+        let truth = self.truth.truth(t_s);
+        let err = self.ekf_error(t_us);
+        let g = self.site.geodetic(&(truth.position_ned_m + err));
+        let v = truth.velocity_ned_mps;
+        let cm = |x: f64| (x * 100.0).round().clamp(-32_767.0, 32_767.0) as i16;
+        MavMessage::GLOBAL_POSITION_INT(apm::GLOBAL_POSITION_INT_DATA {
+            time_boot_ms: self.time_boot_ms(t_us),
+            lat: (g.lat_deg * 1e7).round() as i32,
+            lon: (g.lon_deg * 1e7).round() as i32,
+            alt: (g.alt_m * 1e3).round() as i32,
+            relative_alt: ((g.alt_m - self.home.alt_m) * 1e3).round() as i32,
+            vx: cm(v.x),
+            vy: cm(v.y),
+            vz: cm(v.z),
+            hdg: centidegrees(truth.yaw_rad),
+        })
+    }
+
+    fn attitude(&mut self, t_us: u64) -> MavMessage {
+        let s = self.truth.truth(t_us as f64 * 1e-6);
+        let n = self.cfg.autopilot.attitude_noise_rad;
+        let (dr, dp, dy) = (self.gauss() * n, self.gauss() * n, self.gauss() * n);
+        MavMessage::ATTITUDE(apm::ATTITUDE_DATA {
+            time_boot_ms: self.time_boot_ms(t_us),
+            roll: (s.roll_rad + dr) as f32,
+            pitch: (s.pitch_rad + dp) as f32,
+            yaw: super::trajectory::wrap_pi(s.yaw_rad + dy) as f32,
+            rollspeed: s.body_rates_rps.x as f32,
+            pitchspeed: s.body_rates_rps.y as f32,
+            yawspeed: s.body_rates_rps.z as f32,
+        })
+    }
+
+    fn ekf_status(&self, t_s: f64) -> MavMessage {
+        let mut e = apm::EKF_STATUS_REPORT_DATA {
+            velocity_variance: 0.02,
+            pos_horiz_variance: 0.01,
+            pos_vert_variance: 0.02,
+            compass_variance: 0.03,
+            terrain_alt_variance: 0.0,
+            flags: healthy_ekf_flags(),
+            airspeed_variance: 0.0,
+        };
+        if self.origin.is_none() {
+            // No origin, no absolute position: the EKF holds a constant position.
+            e.flags = EkfStatusFlags::EKF_ATTITUDE
+                | EkfStatusFlags::EKF_VELOCITY_VERT
+                | EkfStatusFlags::EKF_POS_VERT_ABS
+                | EkfStatusFlags::EKF_CONST_POS_MODE;
+        }
+        if let Some((o, since)) = outage_at(&self.cfg.outages, t_s) {
+            degrade_ekf_status(&mut e, &o.profile, since);
+        }
+        MavMessage::EKF_STATUS_REPORT(e)
+    }
+
+    fn apply(&mut self, t_us: u64, effect: Effect, out: &mut Vec<Outgoing>) {
+        match effect {
+            Effect::SetInterval { msg_id, interval } => {
+                if let Some(s) = self.streams.iter_mut().find(|s| s.id == msg_id) {
+                    s.interval_us = match interval {
+                        Interval::Default => s.default_us,
+                        Interval::Disabled => None,
+                        Interval::Every(us) => Some(us.max(1)),
+                    };
+                    if let Some(i) = s.interval_us {
+                        s.next_due = t_us + i;
+                    }
+                }
+            }
+            Effect::Emit(id) => {
+                if let Some(m) = self.build(id, t_us) {
+                    self.emit(t_us, m, out);
+                }
+            }
+            Effect::SetSourceSet(set) => {
+                self.source_set = set;
+                self.source_set_log.push((t_us, set));
+            }
+            Effect::SetOrigin(g) => self.set_origin(t_us, Some(g)),
+        }
+    }
+}
+
+fn centidegrees(rad: f64) -> u16 {
+    ((rad.to_degrees().rem_euclid(360.0) * 100.0).round() as u32 % 36_000) as u16
+}
+
+impl CommandTarget for SimAutopilot {
+    fn identity(&self) -> (u8, u8) {
+        (
+            self.cfg.autopilot.system_id,
+            self.cfg.autopilot.component_id,
+        )
+    }
+    fn can_emit(&self, msg_id: u32) -> bool {
+        self.streams.iter().any(|s| s.id == msg_id)
+    }
+    fn interval_us(&self, msg_id: u32) -> i32 {
+        self.streams
+            .iter()
+            .find(|s| s.id == msg_id)
+            .and_then(|s| s.interval_us)
+            .map_or(-1, |us| us.min(i32::MAX as u64) as i32)
+    }
+    fn accepts_origin(&self) -> bool {
+        self.origin.is_none()
+    }
+}
+
+impl SimVehicle for SimAutopilot {
+    fn next_due_us(&self) -> Option<u64> {
+        self.next_event().map(|(t, _)| t)
+    }
+
+    fn poll(&mut self, now_us: u64, out: &mut Vec<Outgoing>) {
+        while let Some((t, which)) = self.next_event() {
+            if t > now_us {
+                break;
+            }
+            match which {
+                None => {
+                    self.reboot_at_us = None;
+                    self.reboot(t);
+                }
+                Some(i) => {
+                    let s = &mut self.streams[i];
+                    s.next_due += s.interval_us.expect("only enabled streams are due");
+                    let id = s.id;
+                    self.maybe_set_origin(t, out);
+                    if let Some(m) = self.build(id, t) {
+                        self.emit(t, m, out);
+                    }
+                }
+            }
+        }
+    }
+
+    fn receive(
+        &mut self,
+        now_us: u64,
+        frame: &RawFrame,
+        message: &MavMessage,
+        out: &mut Vec<Outgoing>,
+    ) {
+        self.poll(now_us, out);
+        if now_us < self.silent_until_us {
+            return; // rebooting: nobody listens
+        }
+        let header: MavHeader = frame.header();
+        self.record.heard.push(Heard {
+            t_us: now_us,
+            header,
+            message: message.clone(),
+        });
+        if let MavMessage::VISION_POSITION_ESTIMATE(v) = message {
+            let in_outage = self.in_outage(now_us);
+            self.record.vision.push(ReceivedVision::new(
+                now_us,
+                &header,
+                v,
+                in_outage,
+                self.origin,
+                self.source_set,
+            ));
+        }
+        let resp = respond(&*self, &header, message);
+        for m in resp.replies {
+            self.emit(now_us, m, out);
+        }
+        for e in resp.effects {
+            self.apply(now_us, e, out);
+        }
+    }
+}
+
+#[cfg(test)]
+#[path = "autopilot_tests.rs"]
+mod tests;
