@@ -9,6 +9,8 @@
 
 pub mod autopilot;
 pub mod gnss;
+pub mod peer;
+pub mod replay;
 pub mod responder;
 pub mod scenario;
 pub mod trajectory;
