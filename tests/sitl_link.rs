@@ -6,7 +6,7 @@ mod common;
 use std::net::SocketAddr;
 use std::time::Duration;
 
-use common::{wait_state, within};
+use common::{wait_state, wait_stats, within};
 use groundcam::clock::{SharedClock, SystemClock};
 use groundcam::config::Settings;
 use groundcam::link::apm::MavMessage;
@@ -49,7 +49,11 @@ fn settings() -> Settings {
     s
 }
 
-async fn wait_view(session: &Session, what: &str, pred: impl Fn(&VehicleView) -> bool) -> VehicleView {
+async fn wait_view(
+    session: &Session,
+    what: &str,
+    pred: impl Fn(&VehicleView) -> bool,
+) -> VehicleView {
     let mut w = session.watch();
     let v = within(10.0, what, w.wait_for(|v| pred(v))).await.unwrap();
     *v
@@ -125,6 +129,12 @@ async fn the_bridge_sees_gnss_degrade_inside_the_window_and_its_estimates_are_re
             transitions.push((tr.to, vehicle_s(&peer, tr.t_us)));
         }
     }
+    within(5.0, "every estimate at the vehicle", async {
+        while peer.vehicle().record().vision.len() < sent {
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+    })
+    .await;
     let report = peer.stop().await.unwrap();
     let degraded = transitions
         .iter()
@@ -143,19 +153,29 @@ async fn the_bridge_sees_gnss_degrade_inside_the_window_and_its_estimates_are_re
 
     let ap = &report.vehicle;
     let vision = &ap.record().vision;
-    assert_eq!(vision.len(), sent, "every estimate sent reached the vehicle");
+    assert_eq!(
+        vision.len(),
+        sent,
+        "every estimate sent reached the vehicle"
+    );
     assert!(sent > 20, "{sent}");
     let first = vision[0].t_us as f64 * 1e-6;
     assert!(first - 1.5 <= 1.0, "first estimate {first:.2} s");
     for v in vision {
         let t = v.t_us as f64 * 1e-6;
-        assert!(t >= degraded - 0.05 && t <= recovered + 0.1, "estimate at {t}");
+        assert!(
+            t >= degraded - 0.05 && t <= recovered + 0.1,
+            "estimate at {t}"
+        );
         // Sent while GNSS was bad (inside the window, or the monitor's recovery wait).
         assert!(v.in_outage || (3.0..recovered + 0.1).contains(&t));
         // Exactly what the camera sent: the truth at its capture time, in the EKF frame.
         let capture_s = (v.usec - report.start_monotonic_us) as f64 * 1e-6;
         let truth = ap.truth_in_ekf(capture_s, origin);
-        assert!((v.position_ned_m - truth).norm() < 1e-3, "{v:?} vs {truth:?}");
+        assert!(
+            (v.position_ned_m - truth).norm() < 1e-3,
+            "{v:?} vs {truth:?}"
+        );
         assert_eq!(v.origin, Some(origin));
         assert_eq!(v.sender, (1, 197));
     }
@@ -207,7 +227,10 @@ async fn a_reboot_is_detected_and_the_origin_read_again() {
         }
     })
     .await;
-    assert_ne!(first, second, "set again where the vehicle was after the reboot");
+    assert_ne!(
+        first, second,
+        "set again where the vehicle was after the reboot"
+    );
     let v = session.view();
     assert_eq!(v.reboots, 1);
     assert!(v.reset_epoch >= 1);
@@ -242,7 +265,7 @@ async fn a_replayed_log_with_an_injected_outage_degrades_gnss_on_the_bridge() {
         },
     )
     .unwrap();
-    let truth_n = replay.gnss_truth().len();
+    let truth_n = replay.gnss_truth().points().len();
     assert!((55..=61).contains(&truth_n), "{truth_n}");
     let mut opts = PeerOptions::new(LinkUrl::parse(&format!("udpout:{addr}")).unwrap());
     opts.tlog = Some(dir.path().join("crossed.tlog"));
@@ -265,10 +288,19 @@ async fn a_replayed_log_with_an_injected_outage_degrades_gnss_on_the_bridge() {
     let r = &report.vehicle;
     assert!(r.stats().rewritten >= 10 + 4, "{:?}", r.stats());
     assert_eq!(r.stats().emitted, frames.len() as u64);
-    assert_eq!(report.stats.frames_sent, frames.len() as u64 + replies(&report.frames));
+    assert_eq!(
+        report.stats.frames_sent,
+        frames.len() as u64 + replies(&report.frames)
+    );
     // The bridge asked for what the log lacks and got ACKs from the replayed autopilot.
-    assert!(r.record().heard.iter().any(|h| matches!(h.message, MavMessage::COMMAND_LONG(_))));
-    assert!(link.stats().frames_rx >= frames.len() as u64);
+    assert!(r
+        .record()
+        .heard
+        .iter()
+        .any(|h| matches!(h.message, MavMessage::COMMAND_LONG(_))));
+    // Every frame the replay sent reached the bridge's link.
+    let sent = report.stats.frames_sent;
+    wait_stats(&link, 5.0, "every replayed frame", |s| s.frames_rx >= sent).await;
 }
 
 /// Frames the replay sent that are not from the log: its answers to the bridge.

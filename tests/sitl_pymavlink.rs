@@ -32,7 +32,10 @@ fn python() -> String {
 
 /// Start the checker in `mode` and read the UDP port it bound.
 async fn checker(args: &[String]) -> (Child, BufReader<ChildStdout>, u16) {
-    let script = format!("{}/tests/interop/sitl_peer_check.py", env!("CARGO_MANIFEST_DIR"));
+    let script = format!(
+        "{}/tests/interop/sitl_peer_check.py",
+        env!("CARGO_MANIFEST_DIR")
+    );
     let mut child = Command::new(python())
         .arg(script)
         .args(args)
@@ -43,7 +46,9 @@ async fn checker(args: &[String]) -> (Child, BufReader<ChildStdout>, u16) {
         .expect("start pymavlink");
     let mut out = BufReader::new(child.stdout.take().unwrap());
     let mut line = String::new();
-    within(20.0, "pymavlink's port", out.read_line(&mut line)).await.unwrap();
+    within(20.0, "pymavlink's port", out.read_line(&mut line))
+        .await
+        .unwrap();
     let port = line
         .trim()
         .strip_prefix("PORT ")
@@ -54,7 +59,9 @@ async fn checker(args: &[String]) -> (Child, BufReader<ChildStdout>, u16) {
 
 /// Wait for the checker to finish; its last stdout line as JSON.
 async fn report(mut child: Child, mut out: BufReader<ChildStdout>) -> Value {
-    let status = within(40.0, "pymavlink to finish", child.wait()).await.unwrap();
+    let status = within(40.0, "pymavlink to finish", child.wait())
+        .await
+        .unwrap();
     let mut rest = String::new();
     out.read_to_string(&mut rest).await.unwrap();
     let mut err = String::new();
@@ -150,7 +157,11 @@ fn irregular_log() -> (Vec<u8>, Vec<u64>) {
 async fn a_replayed_tlog_keeps_its_recorded_timing() {
     let (data, times) = irregular_log();
     let speed = 3.0;
-    let args = vec!["timing".to_string(), "--count".into(), times.len().to_string()];
+    let args = vec![
+        "timing".to_string(),
+        "--count".into(),
+        times.len().to_string(),
+    ];
     let (child, out, port) = checker(&args).await;
     let replay = TlogReplay::from_bytes(
         &data,
@@ -191,7 +202,8 @@ async fn a_replayed_tlog_keeps_its_recorded_timing() {
     let median_rel = rel[rel.len() / 2];
     let p90_ms = errs_ms[errs_ms.len() * 9 / 10];
     let span_want = (times[times.len() - 1] - times[0]) as f64 * 1e-6 / speed;
-    let span_got = arrivals.last().unwrap()["t"].as_f64().unwrap() - arrivals[0]["t"].as_f64().unwrap();
+    let span_got =
+        arrivals.last().unwrap()["t"].as_f64().unwrap() - arrivals[0]["t"].as_f64().unwrap();
     eprintln!(
         "replay timing: median relative interval error {:.2} %, p90 {:.2} ms, span {:.4} s vs {:.4} s",
         median_rel * 100.0,
@@ -201,5 +213,8 @@ async fn a_replayed_tlog_keeps_its_recorded_timing() {
     );
     assert!(median_rel < 0.05, "median relative error {median_rel}");
     assert!(p90_ms < 8.0, "p90 {p90_ms} ms");
-    assert!(((span_got - span_want) / span_want).abs() < 0.02, "{span_got} vs {span_want}");
+    assert!(
+        ((span_got - span_want) / span_want).abs() < 0.02,
+        "{span_got} vs {span_want}"
+    );
 }

@@ -28,19 +28,17 @@ use mavlink::MavHeader;
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rand_distr::StandardNormal;
 
-use super::gnss::{
-    degrade_ekf_status, degrade_gps_raw, healthy_ekf_flags, outage_at, GnssOutage, HeldFix,
-    ReceiverQuality,
-};
+pub use super::autopilot_config::AutopilotConfig;
+use super::autopilot_config::OriginMode;
+use super::gnss::{outage_at, GnssOutage, HeldFix};
 use super::responder::{respond, CommandTarget, Effect, Interval, GPS_GLOBAL_ORIGIN_ID};
-use super::scenario::{AutopilotSection, OriginMode, Scenario};
-use super::trajectory::{Phase, TruthSource, TruthState};
+use super::scenario::Scenario;
+use super::trajectory::{TruthSource, TruthState};
 use super::vehicle::{BridgeRecord, Heard, Outgoing, ReceivedVision, SimVehicle};
 use crate::geo::autopilot::{EkfFrame, NedConvention, SiteToEkf};
 use crate::geo::{Geodetic, LocalNed};
-use crate::link::apm::{self, EkfStatusFlags, MavMessage};
+use crate::link::apm::{self, MavMessage};
 use crate::link::framing::{FrameEncoder, RawFrame};
 
 /// Message ids the simulated autopilot can send.
@@ -50,38 +48,6 @@ pub const GPS_RAW_INT: u32 = 24;
 pub const ATTITUDE: u32 = 30;
 pub const GLOBAL_POSITION_INT: u32 = 33;
 pub const EKF_STATUS_REPORT: u32 = 193;
-
-/// Everything the simulated autopilot needs besides the truth.
-#[derive(Debug, Clone)]
-pub struct AutopilotConfig {
-    /// Site NED origin (AMSL altitude).
-    pub site: Geodetic,
-    /// Geoid height above the ellipsoid, metres.
-    pub geoid_separation_m: f64,
-    pub autopilot: AutopilotSection,
-    /// The receiver outside outages.
-    pub gnss: ReceiverQuality,
-    /// Outage windows, seconds from the start.
-    pub outages: Vec<GnssOutage>,
-    /// UNIX µs of vehicle time 0 (SYSTEM_TIME).
-    pub start_unix_us: u64,
-    pub seed: u64,
-}
-
-impl AutopilotConfig {
-    /// The configuration a scenario describes (outages resolved against its trajectory).
-    pub fn from_scenario(s: &Scenario, outages: Vec<GnssOutage>) -> AutopilotConfig {
-        AutopilotConfig {
-            site: s.site_origin(),
-            geoid_separation_m: s.site.geoid_separation_m,
-            autopilot: s.autopilot.clone(),
-            gnss: s.gnss.clone(),
-            outages,
-            start_unix_us: (s.start_unix_s * 1e6) as u64,
-            seed: s.seed,
-        }
-    }
-}
 
 #[derive(Debug, Clone)]
 struct Stream {
@@ -269,10 +235,6 @@ impl SimAutopilot {
         (t_us as i64 - self.boot_at_us).max(0) as u64
     }
 
-    fn gauss(&mut self) -> f64 {
-        self.rng.sample(StandardNormal)
-    }
-
     /// GNSS good enough for the EKF to set its origin from it.
     fn gnss_usable(&self, t_s: f64) -> bool {
         match outage_at(&self.cfg.outages, t_s) {
@@ -376,195 +338,6 @@ impl SimAutopilot {
         }
     }
 
-    fn heartbeat(&self, t_s: f64) -> MavMessage {
-        use apm::MavModeFlag as F;
-        let armed = (0.0..self.truth.duration_s()).contains(&t_s);
-        let landing = self.truth.truth(t_s).phase == Phase::Approach;
-        let mut base = F::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | F::MAV_MODE_FLAG_STABILIZE_ENABLED;
-        // ArduCopter flags AUTO (and the other navigation modes) as guided; LAND is not.
-        let mode = if landing {
-            apm::CopterMode::COPTER_MODE_LAND
-        } else {
-            base |= F::MAV_MODE_FLAG_GUIDED_ENABLED;
-            apm::CopterMode::COPTER_MODE_AUTO
-        };
-        if armed {
-            base |= F::MAV_MODE_FLAG_SAFETY_ARMED;
-        }
-        MavMessage::HEARTBEAT(apm::HEARTBEAT_DATA {
-            custom_mode: mode as u32,
-            mavtype: apm::MavType::MAV_TYPE_QUADROTOR,
-            autopilot: apm::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
-            base_mode: base,
-            system_status: if armed {
-                apm::MavState::MAV_STATE_ACTIVE
-            } else {
-                apm::MavState::MAV_STATE_STANDBY
-            },
-            mavlink_version: 3,
-        })
-    }
-
-    fn gps_raw(&mut self, t_us: u64) -> Option<MavMessage> {
-        let t_s = t_us as f64 * 1e-6;
-        let outage = outage_at(&self.cfg.outages, t_s).map(|(o, since)| (o.profile.clone(), since));
-        if let Some((p, _)) = &outage {
-            if p.silent {
-                return None;
-            }
-            // No receiver at all: ArduPilot sends GPS_RAW_INT at 1 Hz only.
-            if p.fix_type == 0 && self.last_gps_us.is_some_and(|l| t_us < l + 1_000_000) {
-                return None;
-            }
-        }
-        let truth = self.truth.truth(t_s);
-        let q = self.cfg.gnss.clone();
-        let noise = Vector3::new(
-            self.gauss() * q.position_noise_m,
-            self.gauss() * q.position_noise_m,
-            self.gauss() * q.altitude_noise_m,
-        );
-        // A degraded fix that still reports positions wanders with its accuracy.
-        let dt = self.last_gps_us.map_or(0.2, |l| (t_us - l) as f64 * 1e-6);
-        let decay = (-dt / 5.0).exp();
-        let sigma = match &outage {
-            Some((p, since)) if !p.holds_position() => p.accuracy_m(*since).0 / 2.0,
-            _ => 0.0,
-        };
-        let drive = sigma * (1.0 - decay * decay).sqrt();
-        self.gps_error = Vector3::new(
-            self.gps_error.x * decay + drive * self.gauss(),
-            self.gps_error.y * decay + drive * self.gauss(),
-            self.gps_error.z * decay + 1.5 * drive * self.gauss(),
-        );
-        if sigma == 0.0 {
-            self.gps_error = Vector3::zeros();
-        }
-        self.last_gps_us = Some(t_us);
-        let g = self
-            .site
-            .geodetic(&(truth.position_ned_m + noise + self.gps_error));
-        let v = truth.velocity_ned_mps;
-        let speed = v.xy().norm();
-        let alt = (g.alt_m * 1e3).round() as i32;
-        let wander = (1.3 * (t_s * std::f64::consts::TAU / 47.0).sin()).round() as i32;
-        let mut m = apm::GPS_RAW_INT_DATA {
-            time_usec: self.time_boot_us(t_us),
-            lat: (g.lat_deg * 1e7).round() as i32,
-            lon: (g.lon_deg * 1e7).round() as i32,
-            alt,
-            eph: (q.hdop * 100.0).round() as u16,
-            epv: (q.vdop * 100.0).round() as u16,
-            vel: (speed * 100.0).round().min(65_534.0) as u16,
-            cog: centidegrees(v.y.atan2(v.x)),
-            fix_type: super::gnss::fix_type(q.fix_type),
-            satellites_visible: (q.satellites as i32 + wander).clamp(0, 254) as u8,
-            alt_ellipsoid: alt + (self.cfg.geoid_separation_m * 1e3).round() as i32,
-            h_acc: (q.h_acc_m * 1e3).round() as u32,
-            v_acc: (q.v_acc_m * 1e3).round() as u32,
-            vel_acc: (q.vel_acc_mps * 1e3).round() as u32,
-            hdg_acc: 0,
-            yaw: 0,
-        };
-        match &outage {
-            Some((p, since)) => degrade_gps_raw(&mut m, p, *since, self.held.as_ref()),
-            None => {
-                self.held = Some(HeldFix {
-                    lat: m.lat,
-                    lon: m.lon,
-                    alt: m.alt,
-                    alt_ellipsoid: m.alt_ellipsoid,
-                    time_usec: m.time_usec,
-                })
-            }
-        }
-        Some(MavMessage::GPS_RAW_INT(m))
-    }
-
-    /// The EKF's position error: correlated noise plus the dead-reckoning drift of outages.
-    fn ekf_error(&mut self, t_us: u64) -> Vector3<f64> {
-        let a = &self.cfg.autopilot;
-        let dt = self.last_ekf_us.map_or(1e3, |l| (t_us - l) as f64 * 1e-6);
-        let decay = (-dt / a.noise_time_constant_s).exp();
-        let drive = (1.0 - decay * decay).sqrt();
-        let (sh, sv) = (a.position_noise_m, a.altitude_noise_m);
-        let w = Vector3::new(self.gauss() * sh, self.gauss() * sh, self.gauss() * sv);
-        self.ekf_noise = self.ekf_noise * decay + w * drive;
-        self.last_ekf_us = Some(t_us);
-        let t_s = t_us as f64 * 1e-6;
-        let mut drift = Vector3::zeros();
-        for (o, dir) in self.cfg.outages.iter().zip(&self.drift_dirs) {
-            let dist = if t_s < o.start_s {
-                0.0
-            } else if t_s < o.end_s {
-                o.profile.ekf_drift_mps * (t_s - o.start_s)
-            } else {
-                // GNSS back: the EKF pulls the estimate in within about a second.
-                o.profile.ekf_drift_mps * (o.end_s - o.start_s) * (-(t_s - o.end_s)).exp()
-            };
-            drift += Vector3::new(dir.cos(), dir.sin(), 0.0) * dist;
-        }
-        self.ekf_noise + drift
-    }
-
-    fn global_position(&mut self, t_us: u64) -> MavMessage {
-        let t_s = t_us as f64 * 1e-6;
-        let truth = self.truth.truth(t_s);
-        let err = self.ekf_error(t_us);
-        let g = self.site.geodetic(&(truth.position_ned_m + err));
-        let v = truth.velocity_ned_mps;
-        let cm = |x: f64| (x * 100.0).round().clamp(-32_767.0, 32_767.0) as i16;
-        MavMessage::GLOBAL_POSITION_INT(apm::GLOBAL_POSITION_INT_DATA {
-            time_boot_ms: self.time_boot_ms(t_us),
-            lat: (g.lat_deg * 1e7).round() as i32,
-            lon: (g.lon_deg * 1e7).round() as i32,
-            alt: (g.alt_m * 1e3).round() as i32,
-            relative_alt: ((g.alt_m - self.home.alt_m) * 1e3).round() as i32,
-            vx: cm(v.x),
-            vy: cm(v.y),
-            vz: cm(v.z),
-            hdg: centidegrees(truth.yaw_rad),
-        })
-    }
-
-    fn attitude(&mut self, t_us: u64) -> MavMessage {
-        let s = self.truth.truth(t_us as f64 * 1e-6);
-        let n = self.cfg.autopilot.attitude_noise_rad;
-        let (dr, dp, dy) = (self.gauss() * n, self.gauss() * n, self.gauss() * n);
-        MavMessage::ATTITUDE(apm::ATTITUDE_DATA {
-            time_boot_ms: self.time_boot_ms(t_us),
-            roll: (s.roll_rad + dr) as f32,
-            pitch: (s.pitch_rad + dp) as f32,
-            yaw: super::trajectory::wrap_pi(s.yaw_rad + dy) as f32,
-            rollspeed: s.body_rates_rps.x as f32,
-            pitchspeed: s.body_rates_rps.y as f32,
-            yawspeed: s.body_rates_rps.z as f32,
-        })
-    }
-
-    fn ekf_status(&self, t_s: f64) -> MavMessage {
-        let mut e = apm::EKF_STATUS_REPORT_DATA {
-            velocity_variance: 0.02,
-            pos_horiz_variance: 0.01,
-            pos_vert_variance: 0.02,
-            compass_variance: 0.03,
-            terrain_alt_variance: 0.0,
-            flags: healthy_ekf_flags(),
-            airspeed_variance: 0.0,
-        };
-        if self.origin.is_none() {
-            // No origin, no absolute position: the EKF holds a constant position.
-            e.flags = EkfStatusFlags::EKF_ATTITUDE
-                | EkfStatusFlags::EKF_VELOCITY_VERT
-                | EkfStatusFlags::EKF_POS_VERT_ABS
-                | EkfStatusFlags::EKF_CONST_POS_MODE;
-        }
-        if let Some((o, since)) = outage_at(&self.cfg.outages, t_s) {
-            degrade_ekf_status(&mut e, &o.profile, since);
-        }
-        MavMessage::EKF_STATUS_REPORT(e)
-    }
-
     fn apply(&mut self, t_us: u64, effect: Effect, out: &mut Vec<Outgoing>) {
         match effect {
             Effect::SetInterval { msg_id, interval } => {
@@ -591,10 +364,6 @@ impl SimAutopilot {
             Effect::SetOrigin(g) => self.set_origin(t_us, Some(g)),
         }
     }
-}
-
-fn centidegrees(rad: f64) -> u16 {
-    ((rad.to_degrees().rem_euclid(360.0) * 100.0).round() as u32 % 36_000) as u16
 }
 
 impl CommandTarget for SimAutopilot {
@@ -684,6 +453,9 @@ impl SimVehicle for SimAutopilot {
         }
     }
 }
+
+#[path = "autopilot_messages.rs"]
+mod messages;
 
 #[cfg(test)]
 #[path = "autopilot_tests.rs"]

@@ -1,5 +1,6 @@
 use super::*;
-use crate::link::apm::{GpsFixType, MavCmd, MavResult};
+use crate::link::apm::{EkfStatusFlags, GpsFixType, MavCmd, MavResult};
+use crate::sitl::trajectory::Phase;
 use crate::link::framing::FrameScanner;
 use crate::sitl::gnss::OutageProfile;
 use crate::sitl::vehicle::run_offline;

@@ -176,6 +176,116 @@ impl OutageProfile {
     }
 }
 
+/// `[[gnss_outage]]`: a window of degraded GNSS and what the receiver reports in it.
+///
+/// The window is either absolute (`start_s`, `end_s`) or relative to a named segment
+/// (`segment`, then `start_offset_s` after its start and `end_offset_s` after its end —
+/// negative ends it earlier).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutageSection {
+    #[serde(default)]
+    pub start_s: Option<f64>,
+    #[serde(default)]
+    pub end_s: Option<f64>,
+    #[serde(default)]
+    pub segment: Option<String>,
+    #[serde(default)]
+    pub start_offset_s: f64,
+    #[serde(default)]
+    pub end_offset_s: f64,
+    /// GPS_RAW_INT fix type in the window (0 no GPS, 1 no fix, 2 2D, 3 3D...).
+    #[serde(default = "d_fix")]
+    pub fix_type: u8,
+    /// Satellites reported.
+    #[serde(default = "d_sats")]
+    pub satellites: u8,
+    /// HDOP reported (GPS_RAW_INT.eph = HDOP × 100).
+    #[serde(default = "d_hdop")]
+    pub hdop: f64,
+    /// VDOP reported (epv = VDOP × 100).
+    #[serde(default = "d_vdop")]
+    pub vdop: f64,
+    /// Horizontal accuracy at the window start, metres, growing by `h_acc_growth_mps`.
+    #[serde(default = "d_hacc")]
+    pub h_acc_m: f64,
+    #[serde(default = "d_hacc_growth")]
+    pub h_acc_growth_mps: f64,
+    /// Vertical accuracy at the window start, metres, growing by `v_acc_growth_mps`.
+    #[serde(default = "d_vacc")]
+    pub v_acc_m: f64,
+    #[serde(default = "d_vacc_growth")]
+    pub v_acc_growth_mps: f64,
+    /// Speed accuracy, m/s.
+    #[serde(default = "d_velacc")]
+    pub vel_acc_mps: f64,
+    /// EKF_STATUS_REPORT carries the GPS-glitching flag (32768) in the window.
+    #[serde(default = "yes")]
+    pub ekf_gps_glitch: bool,
+    /// The receiver stops reporting altogether (no GPS_RAW_INT in the window).
+    #[serde(default)]
+    pub silent: bool,
+    /// Drift of the autopilot's own estimate (GLOBAL_POSITION_INT) while it dead-reckons,
+    /// m/s (horizontal, in a seeded random direction).
+    #[serde(default = "d_drift")]
+    pub ekf_drift_mps: f64,
+}
+
+fn d_fix() -> u8 {
+    OutageProfile::default().fix_type
+}
+fn d_sats() -> u8 {
+    OutageProfile::default().satellites
+}
+fn d_hdop() -> f64 {
+    OutageProfile::default().hdop
+}
+fn d_vdop() -> f64 {
+    OutageProfile::default().vdop
+}
+fn d_hacc() -> f64 {
+    OutageProfile::default().h_acc_m
+}
+fn d_hacc_growth() -> f64 {
+    OutageProfile::default().h_acc_growth_mps
+}
+fn d_vacc() -> f64 {
+    OutageProfile::default().v_acc_m
+}
+fn d_vacc_growth() -> f64 {
+    OutageProfile::default().v_acc_growth_mps
+}
+fn d_velacc() -> f64 {
+    OutageProfile::default().vel_acc_mps
+}
+fn d_drift() -> f64 {
+    OutageProfile::default().ekf_drift_mps
+}
+
+impl OutageSection {
+    /// The receiver behaviour inside the window.
+    pub fn profile(&self) -> OutageProfile {
+        OutageProfile {
+            fix_type: self.fix_type,
+            satellites: self.satellites,
+            hdop: self.hdop,
+            vdop: self.vdop,
+            h_acc_m: self.h_acc_m,
+            h_acc_growth_mps: self.h_acc_growth_mps,
+            v_acc_m: self.v_acc_m,
+            v_acc_growth_mps: self.v_acc_growth_mps,
+            vel_acc_mps: self.vel_acc_mps,
+            ekf_gps_glitch: self.ekf_gps_glitch,
+            silent: self.silent,
+            ekf_drift_mps: self.ekf_drift_mps,
+        }
+    }
+}
+
+fn yes() -> bool {
+    true
+}
+
 /// A GNSS outage window, seconds from the flight (or log) start: `[start_s, end_s)`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GnssOutage {

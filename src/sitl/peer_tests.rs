@@ -2,10 +2,13 @@ use super::*;
 use crate::clock::ManualClock;
 use crate::link::apm::{self, MavCmd};
 use crate::link::framing::FrameEncoder;
+use crate::link::framing::RawFrame;
 use crate::sitl::autopilot::SimAutopilot;
 use crate::sitl::scenario::Scenario;
 use crate::sitl::vehicle::run_offline;
 use crate::telemetry::TlogSlice;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::{TcpStream, UdpSocket};
 
 fn vehicle() -> SimAutopilot {
     SimAutopilot::from_scenario(&Scenario::embedded("short").unwrap()).unwrap()

@@ -76,24 +76,6 @@ pub struct ReplayStats {
     pub other_systems: u64,
 }
 
-/// One GNSS position from the log (GLOBAL_POSITION_INT), the truth estimates are scored
-/// against.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct GnssTruth {
-    /// Log time (UNIX µs, the tlog record time).
-    pub unix_us: u64,
-    /// µs since the first record (log time).
-    pub log_us: u64,
-    /// When the replay emits it, vehicle µs.
-    pub due_us: u64,
-    /// Position, AMSL altitude.
-    pub position: Geodetic,
-    /// Fix type of the latest GPS_RAW_INT recorded before it (as recorded, 255 = none yet).
-    pub recorded_fix: u8,
-    /// Inside an injected outage window.
-    pub in_outage: bool,
-}
-
 #[derive(Debug, Clone)]
 struct LogFrame {
     log_us: u64,
@@ -124,7 +106,7 @@ pub struct TlogReplay {
     /// The last frame emitted of each message id (what REQUEST_MESSAGE re-sends).
     last_out: BTreeMap<u32, (RawFrame, MavMessage)>,
     encoder: FrameEncoder,
-    truth: Vec<GnssTruth>,
+    truth: GnssTrack,
     report: TlogReport,
     stats: ReplayStats,
     record: BridgeRecord,
@@ -242,7 +224,11 @@ impl TlogReplay {
             }
             _ => None,
         });
-        let truth = gnss_truth(&frames, first_unix_us, &opts.outages);
+        let truth = GnssTrack::from_frames(
+            frames.iter().map(|f| (f.log_us, f.due_us, &f.message)),
+            first_unix_us,
+            &opts.outages,
+        );
         Ok(TlogReplay {
             place: place.to_string(),
             identity: identity.unwrap_or((system, 1)),
@@ -301,29 +287,9 @@ impl TlogReplay {
         self.frames.last().map_or(0, |f| f.due_us)
     }
 
-    /// The log's GNSS positions (GLOBAL_POSITION_INT), in order.
-    pub fn gnss_truth(&self) -> &[GnssTruth] {
+    /// The log's own GNSS positions (GLOBAL_POSITION_INT): the truth to score against.
+    pub fn gnss_truth(&self) -> &GnssTrack {
         &self.truth
-    }
-
-    /// The log's position at log time `log_us`, interpolated between the two neighbouring
-    /// GLOBAL_POSITION_INTs when they are at most `max_gap_us` apart.
-    pub fn truth_at(&self, log_us: u64, max_gap_us: u64) -> Option<Geodetic> {
-        let i = self.truth.partition_point(|g| g.log_us <= log_us);
-        let (a, b) = (self.truth.get(i.checked_sub(1)?)?, self.truth.get(i));
-        let Some(b) = b else {
-            return (log_us == a.log_us).then_some(a.position);
-        };
-        if b.log_us - a.log_us > max_gap_us {
-            return None;
-        }
-        let w = (log_us - a.log_us) as f64 / (b.log_us - a.log_us).max(1) as f64;
-        let lerp = |x: f64, y: f64| x + (y - x) * w;
-        Some(Geodetic::new(
-            lerp(a.position.lat_deg, b.position.lat_deg),
-            lerp(a.position.lon_deg, b.position.lon_deg),
-            lerp(a.position.alt_m, b.position.alt_m),
-        ))
     }
 
     /// The EKF origin the vehicle reports.
@@ -437,26 +403,6 @@ impl TlogReplay {
     }
 }
 
-fn gnss_truth(frames: &[LogFrame], first_unix_us: u64, outages: &[GnssOutage]) -> Vec<GnssTruth> {
-    let mut fix = 255u8;
-    let mut out = Vec::new();
-    for f in frames {
-        match &f.message {
-            MavMessage::GPS_RAW_INT(g) => fix = g.fix_type as u8,
-            MavMessage::GLOBAL_POSITION_INT(g) => out.push(GnssTruth {
-                unix_us: first_unix_us + f.log_us,
-                log_us: f.log_us,
-                due_us: f.due_us,
-                position: Geodetic::from_mavlink(g.lat, g.lon, g.alt),
-                recorded_fix: fix,
-                in_outage: outage_at(outages, f.log_us as f64 * 1e-6).is_some(),
-            }),
-            _ => {}
-        }
-    }
-    out
-}
-
 impl CommandTarget for TlogReplay {
     fn identity(&self) -> (u8, u8) {
         self.identity
@@ -555,6 +501,10 @@ impl SimVehicle for TlogReplay {
         }
     }
 }
+
+#[path = "replay_truth.rs"]
+mod truth;
+pub use truth::{GnssTrack, GnssTruth};
 
 #[cfg(test)]
 #[path = "replay_tests.rs"]

@@ -177,7 +177,7 @@ fn outage_windows_rewrite_gnss_with_valid_checksums() {
     assert_eq!(r.stats().rewritten, rewritten);
     assert!(rewritten >= 15 + 6, "{rewritten}");
     // The truth is untouched and marked.
-    let truth = r.gnss_truth();
+    let truth = r.gnss_truth().points();
     assert!(truth.iter().any(|g| g.in_outage) && truth.iter().any(|g| !g.in_outage));
     assert!(truth
         .iter()
@@ -346,17 +346,23 @@ fn truth_comes_from_global_position_int_and_interpolates() {
             ..Default::default()
         },
     );
-    let t = r.gnss_truth();
+    let t = r.gnss_truth().points();
     assert_eq!(t.len(), 3);
     assert_eq!(
         (t[0].log_us, t[0].due_us, t[0].unix_us),
         (100_000, 50_000, T0 + 100_000)
     );
-    let mid = r.truth_at(150_000, 1_000_000).unwrap();
+    let mid = r.gnss_truth().at(150_000, 1_000_000).unwrap();
     assert!((mid.lat_deg - 47.300005).abs() < 1e-9, "{mid:?}");
-    assert!(r.truth_at(1_000_000, 1_000_000).is_none(), "gap too long");
-    assert!(r.truth_at(50_000, 1_000_000).is_none(), "before the first");
-    assert!(r.truth_at(5_000_000, 1_000_000).is_some());
+    assert!(
+        r.gnss_truth().at(1_000_000, 1_000_000).is_none(),
+        "gap too long"
+    );
+    assert!(
+        r.gnss_truth().at(50_000, 1_000_000).is_none(),
+        "before the first"
+    );
+    assert!(r.gnss_truth().at(5_000_000, 1_000_000).is_some());
 }
 
 fn bridge_send(r: &mut TlogReplay, t_us: u64, msg: MavMessage) -> Vec<Outgoing> {

@@ -374,34 +374,3 @@ fn wrap_pi_range() {
         assert!((turns - turns.round()).abs() < 1e-9, "{a} -> {w}");
     }
 }
-
-#[test]
-#[ignore]
-fn print_embedded_timing() {
-    for (name, _) in crate::sitl::scenario::EMBEDDED {
-        let s = crate::sitl::scenario::Scenario::embedded(name).unwrap();
-        let t = s.trajectory();
-        println!("{name}: {:.1} s", t.duration_s());
-        for sp in t.spans() {
-            println!(
-                "  {:?} {} {:.1}..{:.1}",
-                sp.name, sp.kind, sp.start_s, sp.end_s
-            );
-        }
-    }
-}
-
-#[test]
-#[ignore]
-fn scratch_timing() {
-    let text = std::fs::read_to_string("/tmp/scratch.toml").unwrap();
-    let s = crate::sitl::scenario::Scenario::from_toml_str(&text, "scratch").unwrap();
-    let t = s.trajectory();
-    println!("total {:.1} s", t.duration_s());
-    for sp in t.spans() {
-        println!(
-            "  {:?} {} {:.1}..{:.1}",
-            sp.name, sp.kind, sp.start_s, sp.end_s
-        );
-    }
-}
