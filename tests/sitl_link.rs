@@ -185,6 +185,10 @@ async fn the_bridge_sees_gnss_degrade_inside_the_window_and_its_estimates_are_re
     let switch_to_vision = ap.source_set_log()[1].0 as f64 * 1e-6;
     assert!(switch_to_vision - degraded < 0.5);
     let s = report.stats;
+    eprintln!(
+        "peer: {} frames sent, {} received, latest frame {} µs after its due time",
+        s.frames_sent, s.frames_received, s.max_late_us
+    );
     assert_eq!((s.crc_errors, s.decode_errors, s.send_errors), (0, 0, 0));
     assert!(s.frames_sent > 100 && s.frames_received > sent as u64);
     let st = link.stats();

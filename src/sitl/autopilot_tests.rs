@@ -1,8 +1,8 @@
 use super::*;
 use crate::link::apm::{EkfStatusFlags, GpsFixType, MavCmd, MavResult};
-use crate::sitl::trajectory::Phase;
 use crate::link::framing::FrameScanner;
 use crate::sitl::gnss::OutageProfile;
+use crate::sitl::trajectory::Phase;
 use crate::sitl::vehicle::run_offline;
 use mavlink::Message;
 

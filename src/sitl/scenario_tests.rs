@@ -48,8 +48,26 @@ fn embedded_scenarios_load_and_fit_the_time_budget() {
             "short" => assert!((5.0..=25.0).contains(&d), "short flies {d:.1} s"),
             _ => {}
         }
-        // The auto-framed camera sees the whole flight.
+        // The auto-framed camera sees the whole flight, the drone a usable size in it.
         let cam = s.camera_model(&traj);
+        let ranges: Vec<f64> = (0..=(d as usize * 4))
+            .map(|i| (traj.sample(i as f64 * 0.25).position_ned_m - cam.centre).norm())
+            .collect();
+        let (near, far) = ranges
+            .iter()
+            .fold((f64::MAX, 0.0f64), |(a, b), &r| (a.min(r), b.max(r)));
+        let px = |range: f64| 0.9 * cam.fx() / range;
+        eprintln!(
+            "{name}: f = {:.0} px, range {near:.1}..{far:.1} m, 0.9 m drone {:.0}..{:.0} px",
+            cam.fx(),
+            px(far),
+            px(near)
+        );
+        assert!(
+            px(far) > 8.0,
+            "{name}: the drone shrinks to {:.1} px",
+            px(far)
+        );
         for i in 0..=(d as usize * 4) {
             let p = traj.sample(i as f64 * 0.25).position_ned_m;
             let pr = cam.project(&p).expect("in front of the camera");
