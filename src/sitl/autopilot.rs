@@ -19,8 +19,9 @@
 //!   arming point), velocities in cm/s NED, heading in cdeg.
 //!
 //! Times: vehicle µs since the flight start; `time_boot_ms` counts from the last boot
-//! (`boot_s` before the start at first). Randomness: a ChaCha8 stream seeded by the
-//! scenario, drawn in emission order only, so a run is reproducible given the seed.
+//! (`boot_s` before the start at first). Randomness ([`super::noise`]) is seeded by the
+//! scenario and a pure function of time: what a message says at an instant does not depend on
+//! what the bridge asked for before, so a run is reproducible given the seed.
 
 use std::sync::Arc;
 
@@ -32,6 +33,7 @@ use rand_chacha::ChaCha8Rng;
 pub use super::autopilot_config::AutopilotConfig;
 use super::autopilot_config::OriginMode;
 use super::gnss::{outage_at, GnssOutage, HeldFix};
+use super::noise::{stream_seed, GaussMarkov};
 use super::responder::{respond, CommandTarget, Effect, Interval, GPS_GLOBAL_ORIGIN_ID};
 use super::scenario::Scenario;
 use super::trajectory::{TruthSource, TruthState};
@@ -77,10 +79,10 @@ pub struct SimAutopilot {
     source_set: u8,
     source_set_log: Vec<(u64, u8)>,
     home: Geodetic,
-    rng: ChaCha8Rng,
-    ekf_noise: Vector3<f64>,
-    last_ekf_us: Option<u64>,
-    gps_error: Vector3<f64>,
+    /// The EKF's correlated position error (m, NED).
+    ekf_noise: GaussMarkov,
+    /// Unit wander of a degraded GNSS fix, scaled by its accuracy.
+    gps_wander: GaussMarkov,
     last_gps_us: Option<u64>,
     drift_dirs: Vec<f64>,
     held: Option<HeldFix>,
@@ -116,7 +118,7 @@ impl SimAutopilot {
             .collect();
         let site = LocalNed::new(cfg.site);
         let home = site.geodetic(&truth.truth(0.0).position_ned_m);
-        let mut dir_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5eed_d1f7);
+        let mut dir_rng = ChaCha8Rng::seed_from_u64(stream_seed(cfg.seed, 0xd1f7));
         let drift_dirs = cfg
             .outages
             .iter()
@@ -132,10 +134,24 @@ impl SimAutopilot {
             source_set: 1,
             source_set_log: vec![(0, 1)],
             home,
-            rng: ChaCha8Rng::seed_from_u64(cfg.seed),
-            ekf_noise: Vector3::zeros(),
-            last_ekf_us: None,
-            gps_error: Vector3::zeros(),
+            ekf_noise: GaussMarkov::new(
+                cfg.seed,
+                GLOBAL_POSITION_INT as u64,
+                Vector3::new(
+                    cfg.autopilot.position_noise_m,
+                    cfg.autopilot.position_noise_m,
+                    cfg.autopilot.altitude_noise_m,
+                ),
+                cfg.autopilot.noise_time_constant_s,
+                100_000,
+            ),
+            gps_wander: GaussMarkov::new(
+                cfg.seed,
+                GPS_RAW_INT as u64 + 1000,
+                Vector3::new(1.0, 1.0, 1.5),
+                5.0,
+                200_000,
+            ),
             last_gps_us: None,
             drift_dirs,
             held: None,

@@ -1,22 +1,16 @@
 //! The telemetry a [`SimAutopilot`] sends, built for one instant from the truth: what each
 //! field means and how ArduPilot fills it, and the sensor and EKF noise on top.
 
-use nalgebra::Vector3;
-use rand::Rng;
-use rand_distr::StandardNormal;
-
-use super::SimAutopilot;
+use super::{SimAutopilot, ATTITUDE, GPS_RAW_INT};
 use crate::link::apm::{self, EkfStatusFlags, MavMessage};
 use crate::sitl::gnss::{
     degrade_ekf_status, degrade_gps_raw, healthy_ekf_flags, outage_at, HeldFix,
 };
+use crate::sitl::noise::white;
 use crate::sitl::trajectory::{wrap_pi, Phase};
+use nalgebra::Vector3;
 
 impl SimAutopilot {
-    fn gauss(&mut self) -> f64 {
-        self.rng.sample(StandardNormal)
-    }
-
     pub(super) fn heartbeat(&self, t_s: f64) -> MavMessage {
         use apm::MavModeFlag as F;
         let armed = (0.0..self.truth.duration_s()).contains(&t_s);
@@ -60,35 +54,24 @@ impl SimAutopilot {
         }
         let truth = self.truth.truth(t_s);
         let q = self.cfg.gnss.clone();
-        let noise = Vector3::new(
-            self.gauss() * q.position_noise_m,
-            self.gauss() * q.position_noise_m,
-            self.gauss() * q.altitude_noise_m,
-        );
+        let noise = white(self.cfg.seed, GPS_RAW_INT as u64, t_us).component_mul(&Vector3::new(
+            q.position_noise_m,
+            q.position_noise_m,
+            q.altitude_noise_m,
+        ));
         // A degraded fix that still reports positions wanders with its accuracy.
-        let dt = self.last_gps_us.map_or(0.2, |l| (t_us - l) as f64 * 1e-6);
-        let decay = (-dt / 5.0).exp();
-        let sigma = match &outage {
-            Some((p, since)) if !p.holds_position() => p.accuracy_m(*since).0 / 2.0,
-            _ => 0.0,
+        let wander = match &outage {
+            Some((p, since)) if !p.holds_position() => {
+                self.gps_wander.at(t_us) * (p.accuracy_m(*since).0 / 2.0)
+            }
+            _ => Vector3::zeros(),
         };
-        let drive = sigma * (1.0 - decay * decay).sqrt();
-        self.gps_error = Vector3::new(
-            self.gps_error.x * decay + drive * self.gauss(),
-            self.gps_error.y * decay + drive * self.gauss(),
-            self.gps_error.z * decay + 1.5 * drive * self.gauss(),
-        );
-        if sigma == 0.0 {
-            self.gps_error = Vector3::zeros();
-        }
         self.last_gps_us = Some(t_us);
-        let g = self
-            .site
-            .geodetic(&(truth.position_ned_m + noise + self.gps_error));
+        let g = self.site.geodetic(&(truth.position_ned_m + noise + wander));
         let v = truth.velocity_ned_mps;
         let speed = v.xy().norm();
         let alt = (g.alt_m * 1e3).round() as i32;
-        let wander = (1.3 * (t_s * std::f64::consts::TAU / 47.0).sin()).round() as i32;
+        let sats_wander = (1.3 * (t_s * std::f64::consts::TAU / 47.0).sin()).round() as i32;
         let mut m = apm::GPS_RAW_INT_DATA {
             time_usec: self.time_boot_us(t_us),
             lat: (g.lat_deg * 1e7).round() as i32,
@@ -99,7 +82,7 @@ impl SimAutopilot {
             vel: (speed * 100.0).round().min(65_534.0) as u16,
             cog: centidegrees(v.y.atan2(v.x)),
             fix_type: crate::sitl::gnss::fix_type(q.fix_type),
-            satellites_visible: (q.satellites as i32 + wander).clamp(0, 254) as u8,
+            satellites_visible: (q.satellites as i32 + sats_wander).clamp(0, 254) as u8,
             alt_ellipsoid: alt + (self.cfg.geoid_separation_m * 1e3).round() as i32,
             h_acc: (q.h_acc_m * 1e3).round() as u32,
             v_acc: (q.v_acc_m * 1e3).round() as u32,
@@ -124,14 +107,6 @@ impl SimAutopilot {
 
     /// The EKF's position error: correlated noise plus the dead-reckoning drift of outages.
     fn ekf_error(&mut self, t_us: u64) -> Vector3<f64> {
-        let a = &self.cfg.autopilot;
-        let dt = self.last_ekf_us.map_or(1e3, |l| (t_us - l) as f64 * 1e-6);
-        let decay = (-dt / a.noise_time_constant_s).exp();
-        let drive = (1.0 - decay * decay).sqrt();
-        let (sh, sv) = (a.position_noise_m, a.altitude_noise_m);
-        let w = Vector3::new(self.gauss() * sh, self.gauss() * sh, self.gauss() * sv);
-        self.ekf_noise = self.ekf_noise * decay + w * drive;
-        self.last_ekf_us = Some(t_us);
         let t_s = t_us as f64 * 1e-6;
         let mut drift = Vector3::zeros();
         for (o, dir) in self.cfg.outages.iter().zip(&self.drift_dirs) {
@@ -145,7 +120,7 @@ impl SimAutopilot {
             };
             drift += Vector3::new(dir.cos(), dir.sin(), 0.0) * dist;
         }
-        self.ekf_noise + drift
+        self.ekf_noise.at(t_us) + drift
     }
 
     pub(super) fn global_position(&mut self, t_us: u64) -> MavMessage {
@@ -171,7 +146,8 @@ impl SimAutopilot {
     pub(super) fn attitude(&mut self, t_us: u64) -> MavMessage {
         let s = self.truth.truth(t_us as f64 * 1e-6);
         let n = self.cfg.autopilot.attitude_noise_rad;
-        let (dr, dp, dy) = (self.gauss() * n, self.gauss() * n, self.gauss() * n);
+        let w = white(self.cfg.seed, ATTITUDE as u64, t_us) * n;
+        let (dr, dp, dy) = (w.x, w.y, w.z);
         MavMessage::ATTITUDE(apm::ATTITUDE_DATA {
             time_boot_ms: self.time_boot_ms(t_us),
             roll: (s.roll_rad + dr) as f32,

@@ -499,3 +499,46 @@ fn degraded_3d_fix_keeps_reporting_wandering_positions() {
     assert!(worst > 0.3 && worst < 30.0, "{errs:?}");
     let _ = OutageProfile::default();
 }
+
+#[test]
+fn what_the_bridge_asks_for_does_not_change_later_telemetry() {
+    let mut quiet = vehicle(|_| {});
+    let mut asked = vehicle(|_| {});
+    let a = run_offline(&mut quiet, 8_000_000);
+    let mut b = run_offline(&mut asked, 1_000_000);
+    // Extra GPS and position messages on request, ATTITUDE at 100 Hz for a while.
+    b.extend(send(
+        &mut asked,
+        1_000_100,
+        command(MavCmd::MAV_CMD_REQUEST_MESSAGE, 24.0, 0.0),
+    ));
+    b.extend(send(
+        &mut asked,
+        1_000_200,
+        command(MavCmd::MAV_CMD_REQUEST_MESSAGE, 33.0, 0.0),
+    ));
+    b.extend(send(
+        &mut asked,
+        1_000_300,
+        command(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, 30.0, 10_000.0),
+    ));
+    b.extend(run_offline(&mut asked, 3_000_000));
+    b.extend(send(
+        &mut asked,
+        3_000_000,
+        command(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, 30.0, 0.0),
+    ));
+    b.extend(run_offline(&mut asked, 8_000_000));
+    // Every message the quiet vehicle sent, the asked one sent identically at the same time.
+    let key = |o: &Outgoing| (o.due_us, o.message.message_id());
+    let bmap: std::collections::HashMap<(u64, u32), &MavMessage> =
+        b.iter().map(|o| (key(o), &o.message)).collect();
+    let mut compared = 0;
+    for o in a.iter().filter(|o| o.due_us > 1_000_000) {
+        if let Some(m) = bmap.get(&key(o)) {
+            assert_eq!(*m, &o.message, "at {} µs", o.due_us);
+            compared += 1;
+        }
+    }
+    assert!(compared > 200, "{compared}");
+}

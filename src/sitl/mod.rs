@@ -49,6 +49,7 @@ pub mod autopilot;
 pub mod autopilot_config;
 pub mod flight;
 pub mod gnss;
+pub mod noise;
 pub mod peer;
 pub mod replay;
 pub mod responder;
