@@ -178,11 +178,6 @@ impl SimAutopilot {
         ))
     }
 
-    /// What the bridge sent so far.
-    pub fn record(&self) -> &BridgeRecord {
-        &self.record
-    }
-
     /// Take the record out (leaves an empty one).
     pub fn take_record(&mut self) -> BridgeRecord {
         std::mem::take(&mut self.record)
@@ -405,6 +400,10 @@ impl CommandTarget for SimAutopilot {
 }
 
 impl SimVehicle for SimAutopilot {
+    fn record(&self) -> &BridgeRecord {
+        &self.record
+    }
+
     fn next_due_us(&self) -> Option<u64> {
         self.next_event().map(|(t, _)| t)
     }

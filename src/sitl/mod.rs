@@ -23,6 +23,7 @@
 //! use groundcam::clock::SystemClock;
 //! use groundcam::link::LinkUrl;
 //! use groundcam::sitl::{autopilot::SimAutopilot, peer::{PeerOptions, SitlPeer}, scenario::Scenario};
+//! use groundcam::sitl::vehicle::SimVehicle;
 //!
 //! # async fn sim() -> groundcam::Result<()> {
 //! let scenario = Scenario::embedded("default").expect("embedded");

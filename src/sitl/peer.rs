@@ -30,7 +30,7 @@ use std::time::Duration;
 use mavlink::{MavHeader, MavlinkVersion};
 use tokio::sync::{watch, Notify};
 
-use super::vehicle::{Outgoing, SimVehicle};
+use super::vehicle::{Outgoing, ReceivedVision, SimVehicle};
 use crate::clock::SharedClock;
 use crate::error::{Error, Result};
 use crate::link::apm::MavMessage;
@@ -219,6 +219,11 @@ impl<V: SimVehicle> SitlPeer<V> {
     /// The vehicle (locked: do not hold across an `.await`).
     pub fn vehicle(&self) -> MutexGuard<'_, V> {
         self.shared.vehicle.lock().unwrap()
+    }
+
+    /// The VISION_POSITION_ESTIMATEs the vehicle has received so far, with receipt times.
+    pub fn vision(&self) -> Vec<ReceivedVision> {
+        self.vehicle().record().vision.clone()
     }
 
     /// Counters so far.

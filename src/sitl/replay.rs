@@ -307,9 +307,9 @@ impl TlogReplay {
         &self.source_set_log
     }
 
-    /// What the bridge sent so far.
-    pub fn record(&self) -> &BridgeRecord {
-        &self.record
+    /// The injected outage windows (log seconds).
+    pub fn outages(&self) -> &[GnssOutage] {
+        &self.opts.outages
     }
 
     /// Is log time `log_us` inside an outage window?
@@ -421,6 +421,10 @@ impl CommandTarget for TlogReplay {
 }
 
 impl SimVehicle for TlogReplay {
+    fn record(&self) -> &BridgeRecord {
+        &self.record
+    }
+
     fn next_due_us(&self) -> Option<u64> {
         self.frames.get(self.next).map(|f| f.due_us)
     }

@@ -44,6 +44,8 @@ pub trait SimVehicle: Send + 'static {
         message: &MavMessage,
         out: &mut Vec<Outgoing>,
     );
+    /// What the bridge sent so far.
+    fn record(&self) -> &BridgeRecord;
 }
 
 /// A message the vehicle received from the bridge.
