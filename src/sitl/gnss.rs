@@ -1,6 +1,7 @@
 //! What a GNSS receiver reports, in good times and in outages: the simulated autopilot fills
 //! its GPS_RAW_INT and EKF_STATUS_REPORT from here, and the tlog replay rewrites recorded ones
-//! with the same rules, so both degrade GNSS the same way.
+//! with the same rules, so both degrade GNSS the same way. The `[gnss]` and `[[gnss_outage]]`
+//! sections of a scenario file are [`ReceiverQuality`] and [`OutageSection`].
 //!
 //! Field knowledge behind the defaults:
 //! - RTK fixed (fix 6) with a multi-constellation receiver: 20–30 satellites, HDOP ≈ 0.6–0.9,

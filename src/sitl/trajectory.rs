@@ -178,7 +178,8 @@ pub struct Limits {
 }
 
 impl Trajectory {
-    /// Plan and smooth a flight (any values; [`validate_flight`] rejects senseless ones).
+    /// Plan and smooth a flight (any values; [`crate::sitl::flight::validate_flight`] rejects
+    /// senseless ones).
     pub fn plan(f: &FlightSection) -> Trajectory {
         let limits = Limits {
             max_speed_mps: f.max_speed_mps,
