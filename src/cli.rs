@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use clap::{Args, Parser, Subcommand};
+use clap::{ArgGroup, Args, Parser, Subcommand};
 
 use crate::regress::settings::SplitKind;
 use crate::regress::RegressorKind;
@@ -37,8 +37,35 @@ pub enum Command {
     Train(TrainArgs),
     /// Score a model on labelled features, or compare every regressor (--compare).
     Eval(EvalArgs),
+    /// Find and track the drone in a video or live camera; write one features-CSV row per
+    /// frame with a confirmed primary track.
+    Detect(DetectArgs),
+    /// Field data collection: camera features + every MAVLink message into a session folder.
+    Collect(CollectArgs),
+    /// The bridge: camera → position → VISION_POSITION_ESTIMATE when GNSS degrades.
+    Run(RunArgs),
     /// Benchmarks that print the figures the issues ask for (release build).
     Bench(BenchArgs),
+}
+
+#[derive(Debug, Args)]
+#[command(group(ArgGroup::new("input").required(true).args(["video", "camera"])))]
+pub struct DetectArgs {
+    /// Video file (MJPG .avi, MP4/H.264, ... as OpenCV/FFmpeg read them).
+    #[arg(long, value_name = "FILE")]
+    pub video: Option<PathBuf>,
+    /// Live source: camera index (0), device (/dev/video0) or stream URL (rtsp://, http://).
+    #[arg(long, value_name = "SRC")]
+    pub camera: Option<String>,
+    /// Output features CSV (t,frame,u,v,area,w,h,track).
+    #[arg(long, value_name = "F.csv")]
+    pub out: PathBuf,
+    /// Play a file at its own frame rate, as a live camera would deliver it.
+    #[arg(long, requires = "video")]
+    pub paced: bool,
+    /// Stop after this many frames.
+    #[arg(long, value_name = "N")]
+    pub max_frames: Option<u64>,
 }
 
 #[derive(Debug, Args)]
@@ -68,10 +95,17 @@ pub struct SynthArgs {
 }
 
 #[derive(Debug, Args)]
+#[command(group(clap::ArgGroup::new("input").required(true).args(["features", "session"])))]
 pub struct TrainArgs {
     /// Labelled features CSV.
     #[arg(long, value_name = "F.csv")]
-    pub features: PathBuf,
+    pub features: Option<PathBuf>,
+    /// A session folder from `groundcam collect` (frames + telemetry on one clock).
+    #[arg(long, value_name = "DIR", conflicts_with = "origin")]
+    pub session: Option<PathBuf>,
+    /// Vehicle system id whose telemetry labels the frames (default: the only vehicle).
+    #[arg(long, value_name = "ID")]
+    pub system: Option<u8>,
     /// Geodetic origin of the labels' site NED frame: LAT,LON,ALT (WGS84 degrees, degrees,
     /// metres in the labels' altitude datum, e.g. AMSL as MAVLink reports it), stored in the
     /// model.
@@ -113,6 +147,56 @@ pub struct EvalArgs {
     /// Print Metrics JSON instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Write PNG plots (top view, error along time, error histograms) into this folder.
+    #[arg(long, value_name = "DIR", conflicts_with = "compare")]
+    pub plots: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+#[command(group(ArgGroup::new("collect_source").args(["video", "camera"])))]
+pub struct CollectArgs {
+    /// MAVLink URL of the autopilot (or of a telemetry radio / MAVProxy output).
+    #[arg(long, value_name = "URL")]
+    pub mavlink: String,
+    /// Camera: index (0), device (/dev/video0) or stream URL (default: config `bridge.camera`).
+    #[arg(long, value_name = "SRC")]
+    pub camera: Option<String>,
+    /// A video file played at its frame rate as if it were the camera.
+    #[arg(long, value_name = "FILE")]
+    pub video: Option<PathBuf>,
+    /// Session folder to create.
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Also record the video (video.avi, MJPG).
+    #[arg(long)]
+    pub save_video: bool,
+    /// Stop after this many frames.
+    #[arg(long, value_name = "N")]
+    pub max_frames: Option<u64>,
+}
+
+#[derive(Debug, Args)]
+#[command(group(ArgGroup::new("camera_source").args(["video", "camera"])))]
+pub struct RunArgs {
+    /// MAVLink URL of the autopilot: serial:/dev/ttyX:BAUD, udpin:HOST:PORT, udpout:HOST:PORT,
+    /// tcpin:HOST:PORT, tcpout:HOST:PORT (default: config `link.url`).
+    #[arg(long, value_name = "URL")]
+    pub mavlink: Option<String>,
+    /// Camera: index (0), device (/dev/video0) or stream URL (default: config `bridge.camera`).
+    #[arg(long, value_name = "SRC")]
+    pub camera: Option<String>,
+    /// A video file played at its frame rate as if it were the camera.
+    #[arg(long, value_name = "FILE")]
+    pub video: Option<PathBuf>,
+    /// Model file (default: config `bridge.model`).
+    #[arg(long, value_name = "M.json")]
+    pub model: Option<PathBuf>,
+    /// Playback speed of --video.
+    #[arg(long, default_value_t = 1.0, requires = "video")]
+    pub speed: f64,
+    /// Stop after this many frames.
+    #[arg(long, value_name = "N")]
+    pub max_frames: Option<u64>,
 }
 
 #[derive(Debug, Args)]
@@ -126,6 +210,29 @@ pub enum BenchKind {
     /// The regression core's targets: paper reproduction, `best` vs `lsboost` per noise level,
     /// data efficiency, σ calibration, training and prediction time.
     Regress(BenchRegressArgs),
+    /// The vision front end's targets on rendered 1440x1080 MJPG flights: coverage, centroid
+    /// and area errors against the true mask, detection + tracking rate, `detect` rate against
+    /// OpenCV's decode-only rate of the same file.
+    Vision(BenchVisionArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchVisionArgs {
+    /// Number of rendered flights (focal lengths spread so the drone spans 20-140 px).
+    #[arg(long, default_value_t = 5)]
+    pub flights: usize,
+    /// Length of each flight, seconds (25 frames/s).
+    #[arg(long, default_value_t = 20.0)]
+    pub seconds: f64,
+    /// Seed of the first flight.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Keep the rendered videos and truth CSVs in this folder.
+    #[arg(long, value_name = "DIR")]
+    pub keep: Option<PathBuf>,
+    /// Print one JSON object instead of tables.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

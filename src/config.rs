@@ -11,11 +11,14 @@ use std::path::Path;
 
 use serde::{Deserialize, Deserializer, Serialize};
 
+use crate::bridge::BridgeSettings;
 use crate::error::{Error, Result};
 use crate::link::settings::{GnssSettings, LinkSettings, SenderSettings};
 use crate::regress::settings::{RegressionSettings, TrainingSettings};
 use crate::smooth::SmootherSettings;
 use crate::telemetry::labels::LabelSettings;
+use crate::tracking::TrackingSettings;
+use crate::vision::VisionSettings;
 
 /// The embedded default configuration (the same text as `config/default.toml`).
 pub const DEFAULT_TOML: &str = include_str!("../config/default.toml");
@@ -34,12 +37,18 @@ pub struct Settings {
     pub labels: LabelSettings,
     /// The 3D smoother between regressor and sender.
     pub smoother: SmootherSettings,
+    /// Defaults of `groundcam run`.
+    pub bridge: BridgeSettings,
     /// The MAVLink connection to the autopilot.
     pub link: LinkSettings,
     /// When GNSS counts as degraded.
     pub gnss: GnssSettings,
     /// VISION_POSITION_ESTIMATE policy and EKF source switching.
     pub sender: SenderSettings,
+    /// Drone detection.
+    pub vision: VisionSettings,
+    /// 2D tracking.
+    pub tracking: TrackingSettings,
 }
 
 /// Image geometry of the ground camera.
@@ -112,9 +121,12 @@ impl Settings {
         self.regression.validate(&c)?;
         self.labels.validate(&c)?;
         self.smoother.validate(&c)?;
+        self.bridge.validate(&c)?;
         self.link.validate(&c)?;
         self.gnss.validate(&c)?;
-        self.sender.validate(&c)
+        self.sender.validate(&c)?;
+        self.vision.validate(&c, &self.camera)?;
+        self.tracking.validate(&c)
     }
 }
 

@@ -15,9 +15,13 @@ pub mod features;
 pub mod geo;
 pub mod link;
 pub mod regress;
+pub mod session;
+pub mod sim;
 pub mod sitl;
 pub mod smooth;
 pub mod synth;
 pub mod telemetry;
+pub mod tracking;
+pub mod vision;
 
 pub use error::{Error, Result};

@@ -2,13 +2,18 @@
 //! Errors become `anyhow` here; [`exit_code`] maps them onto DESIGN.md §3's exit codes.
 
 pub mod bench_regress;
+pub mod bench_vision;
+pub mod collect;
+pub mod detect;
 pub mod eval;
+pub mod plots;
 pub mod progress;
 pub mod report;
+pub mod run;
 pub mod synth;
 pub mod train;
 
-use crate::cli::{Cli, Command};
+use crate::cli::{BenchKind, Cli, Command};
 use crate::config::Settings;
 
 /// Set up `tracing` on stderr; `verbose` counts `-v` flags. `RUST_LOG` overrides.
@@ -43,8 +48,12 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Synth(a) => synth::run(a),
         Command::Train(a) => train::run(a, &settings),
         Command::Eval(a) => eval::run(a, &settings),
+        Command::Detect(a) => detect::run(&settings, a),
+        Command::Run(a) => run::run(a, &settings),
+        Command::Collect(a) => collect::run(a, &settings),
         Command::Bench(b) => match &b.which {
-            crate::cli::BenchKind::Regress(a) => bench_regress::run(a, &settings),
+            BenchKind::Regress(a) => bench_regress::run(a, &settings),
+            BenchKind::Vision(a) => bench_vision::run(&settings, a),
         },
     }
 }

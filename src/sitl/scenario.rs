@@ -50,16 +50,19 @@ pub struct Scenario {
     pub start_unix_s: f64,
     pub site: SiteSection,
     pub camera: CameraSection,
-    /// Drone shape for the renderer (opaque here).
+    /// Drone shape for the renderer, opaque here (the embedded scenarios hold
+    /// `crate::sim::drone::QuadModel`'s fields).
     #[serde(default)]
     pub drone: toml::Table,
-    /// Image noise for the renderer (opaque here).
+    /// Extra image noise options for the renderer, opaque here.
     #[serde(default)]
     pub noise: toml::Table,
-    /// Sensor model for the renderer (opaque here).
+    /// Camera imperfections for the renderer, opaque here (the embedded scenarios hold
+    /// `crate::sim::render::SensorSpec`'s fields).
     #[serde(default)]
     pub sensor: toml::Table,
-    /// Background and other renderer options (opaque here).
+    /// Other renderer options, opaque here (the embedded scenarios: `bird`, and `backdrop`
+    /// with `crate::sim::backdrop::BackdropSpec`'s fields).
     #[serde(default)]
     pub renderer: toml::Table,
     pub flight: FlightSection,

@@ -76,7 +76,18 @@ fn embedded_scenarios_load_and_fit_the_time_budget() {
                 "{name}: {p:?} leaves the image at {pr:?}"
             );
         }
-        assert!(s.drone.contains_key("type"));
+        // The renderer's tables deserialize into the renderer's own types.
+        let table = |t: &toml::Table| toml::Value::Table(t.clone());
+        let quad: crate::sim::drone::QuadModel = table(&s.drone).try_into().unwrap();
+        assert!(quad.wheelbase_m > 0.5);
+        let _: crate::sim::render::SensorSpec = table(&s.sensor).try_into().unwrap();
+        let backdrop = s
+            .renderer
+            .get("backdrop")
+            .expect("[renderer.backdrop]")
+            .clone();
+        let _: crate::sim::backdrop::BackdropSpec = backdrop.try_into().unwrap();
+        assert!(s.renderer.get("bird").and_then(|b| b.as_bool()).is_some());
     }
     assert!(Scenario::embedded("nope").is_none());
 }
@@ -107,7 +118,12 @@ fn unknown_keys_name_file_key_and_line() {
     assert!(e.contains("autopilot") && e.contains("sysid"), "{e}");
 
     // The renderer's tables are opaque: anything goes there.
-    let ok = short_with(|t| t.replace("[noise]", "[noise]\nanything = { nested = [1, 2] }"));
+    let ok = short_with(|t| {
+        t.replace(
+            "[sensor]",
+            "[noise]\nanything = { nested = [1, 2] }\n[sensor]",
+        )
+    });
     assert!(Scenario::from_toml_str(&ok, "ok.toml").is_ok());
 }
 

@@ -1,0 +1,112 @@
+//! Detector + tracker: one frame in, the primary track's observation out.
+//!
+//! Pure like its parts; the detector is built on the first frame (its size fixes the
+//! buffers) and the tracker tells it which region to keep out of the background.
+
+use super::blobs::Blob;
+use super::detect::Detector;
+use super::frame::Frame;
+use super::settings::VisionSettings;
+use crate::error::Result;
+use crate::tracking::{TrackObservation, Tracker, TrackerStats, TrackingSettings};
+
+/// The vision front end for one stream of frames.
+pub struct VisionPipeline {
+    vision: VisionSettings,
+    detector: Option<Detector>,
+    tracker: Tracker,
+    blobs: Vec<Blob>,
+}
+
+impl VisionPipeline {
+    /// A pipeline with these settings.
+    pub fn new(vision: &VisionSettings, tracking: &TrackingSettings) -> Self {
+        VisionPipeline {
+            vision: vision.clone(),
+            detector: None,
+            tracker: Tracker::new(tracking),
+            blobs: Vec::new(),
+        }
+    }
+
+    /// Detect and track in `frame`; the primary track's measurement when it has one.
+    pub fn process(&mut self, frame: &Frame) -> Result<Option<TrackObservation>> {
+        let det = match self.detector.as_mut() {
+            Some(d) => d,
+            None => {
+                self.detector
+                    .insert(Detector::new(&self.vision, frame.width(), frame.height())?)
+            }
+        };
+        let protect = self.tracker.protect_regions();
+        self.blobs = det.detect(frame, &protect)?;
+        Ok(self.tracker.update(frame.t_us, frame.index, &self.blobs))
+    }
+
+    /// Blobs of the last frame.
+    pub fn blobs(&self) -> &[Blob] {
+        &self.blobs
+    }
+
+    /// The tracker.
+    pub fn tracker(&self) -> &Tracker {
+        &self.tracker
+    }
+
+    /// The detector (after the first frame).
+    pub fn detector(&self) -> Option<&Detector> {
+        self.detector.as_ref()
+    }
+
+    /// Tracker counters.
+    pub fn tracker_stats(&self) -> TrackerStats {
+        self.tracker.stats()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::score::{Detection, VisionScore};
+    use crate::sim::{SensorSpec, SimSource, TestFlight, TestFlightSpec};
+    use crate::vision::FrameSource;
+
+    #[test]
+    fn synthetic_source_with_jpeg_artefacts_is_tracked_accurately() {
+        let flight = TestFlight::generate(&TestFlightSpec {
+            seed: 4,
+            width: 720,
+            height: 540,
+            focal_px: 1600.0,
+            duration_s: 3.0,
+            bird: true,
+            sensor: SensorSpec {
+                jpeg_quality: Some(80),
+                ..Default::default()
+            },
+            ..Default::default()
+        });
+        let mut src = SimSource::new(flight);
+        assert_eq!(src.info().frame_count, Some(75));
+        let mut pipe =
+            VisionPipeline::new(&VisionSettings::default(), &TrackingSettings::default());
+        let (mut truths, mut dets) = (Vec::new(), Vec::new());
+        while let Some(frame) = src.next_frame().unwrap() {
+            if let Some(o) = pipe.process(&frame).unwrap() {
+                assert_eq!(o.t_us, frame.t_us);
+                dets.push(Detection {
+                    frame: o.frame,
+                    u: o.u,
+                    v: o.v,
+                    area: o.area,
+                });
+            }
+            truths.push(src.last_truth().unwrap().clone());
+        }
+        let s = VisionScore::score(&truths, &dets, 25.0, 1.0);
+        assert!(s.visible_frames >= 45, "{s:?}");
+        assert!(s.coverage >= 0.95 && s.off_drone == 0, "{s:?}");
+        assert!(s.centroid_median_px < 0.3 && s.area_median < 0.1, "{s:?}");
+        assert_eq!(pipe.tracker_stats().primaries, 1);
+    }
+}
