@@ -17,6 +17,7 @@ pub mod link;
 pub mod regress;
 pub mod session;
 pub mod sim;
+pub mod sitl;
 pub mod smooth;
 pub mod synth;
 pub mod telemetry;
