@@ -44,8 +44,63 @@ pub enum Command {
     Collect(CollectArgs),
     /// The bridge: camera → position → VISION_POSITION_ESTIMATE when GNSS degrades.
     Run(RunArgs),
+    /// SITL against recorded telemetry: the bridge, fed by a video, talks over UDP loopback
+    /// to a simulated autopilot replaying a tlog with injected GNSS outages; scored against
+    /// the log's own GNSS positions.
+    Replay(ReplayArgs),
+    /// The embedded default: a simulated collection flight, training on it, and a landing
+    /// with GNSS lost flown with the bridge; metrics JSON, tlogs and plots.
+    Sim(SimArgs),
     /// Benchmarks that print the figures the issues ask for (release build).
     Bench(BenchArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct SimArgs {
+    /// Scenario: a TOML file (sitl/scenarios/NAME.toml) or an embedded name (default, short).
+    #[arg(long, value_name = "FILE|NAME")]
+    pub scenario: Option<String>,
+    /// Output folder (default: sim-out/NAME).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Print one JSON object (DESIGN.md §4) instead of the report.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+#[command(group(ArgGroup::new("timing").args(["video_start", "time_offset"])))]
+pub struct ReplayArgs {
+    /// The recorded flight (telemetry log).
+    #[arg(long, value_name = "T")]
+    pub tlog: PathBuf,
+    /// The video of the same flight.
+    #[arg(long, value_name = "V")]
+    pub video: PathBuf,
+    /// UNIX time of the video's first frame, seconds.
+    #[arg(long, value_name = "UNIX_S")]
+    pub video_start: Option<f64>,
+    /// Video time 0 is this many seconds after the log's first record (default 0).
+    #[arg(long, value_name = "S", allow_hyphen_values = true)]
+    pub time_offset: Option<f64>,
+    /// The model to run (train on a good-GNSS part of the same site).
+    #[arg(long, value_name = "M.json")]
+    pub model: PathBuf,
+    /// GNSS outage windows, seconds from the log's first record (A:B; repeatable).
+    #[arg(long = "gnss-outage", value_name = "A:B")]
+    pub gnss_outage: Vec<String>,
+    /// Playback speed (1 = as recorded).
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// Record everything that crossed the socket to this tlog.
+    #[arg(long, value_name = "OUT.tlog")]
+    pub record: Option<PathBuf>,
+    /// Replay only the autopilot of this system id (default: the first autopilot heard).
+    #[arg(long, value_name = "ID")]
+    pub system: Option<u8>,
+    /// Print one JSON object (DESIGN.md §4) instead of the report.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]
@@ -234,6 +289,19 @@ pub enum BenchKind {
     /// and area errors against the true mask, detection + tracking rate, `detect` rate against
     /// OpenCV's decode-only rate of the same file.
     Vision(BenchVisionArgs),
+    /// The bridge's capture → VISION_POSITION_ESTIMATE written latency on one core, on a
+    /// simulated landing at 1440x1080, 25 fps.
+    Bridge(BenchBridgeArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchBridgeArgs {
+    /// Scenario (embedded name or file).
+    #[arg(long, default_value = "short")]
+    pub scenario: String,
+    /// Do not pin the process to one core.
+    #[arg(long)]
+    pub all_cores: bool,
 }
 
 #[derive(Debug, Args)]

@@ -1,6 +1,7 @@
 //! The binary's edge: runs each subcommand, reads and writes files, prints reports.
 //! Errors become `anyhow` here; [`exit_code`] maps them onto DESIGN.md §3's exit codes.
 
+pub mod bench_bridge;
 pub mod bench_regress;
 pub mod bench_vision;
 pub mod collect;
@@ -8,8 +9,11 @@ pub mod detect;
 pub mod eval;
 pub mod plots;
 pub mod progress;
+pub mod replay;
 pub mod report;
 pub mod run;
+pub mod sim;
+pub mod sitl_run;
 pub mod synth;
 pub mod train;
 pub mod train_video;
@@ -52,9 +56,12 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Detect(a) => detect::run(&settings, a),
         Command::Run(a) => run::run(a, &settings),
         Command::Collect(a) => collect::run(a, &settings),
+        Command::Sim(a) => sim::run(a, &settings),
+        Command::Replay(a) => replay::run(a, &settings),
         Command::Bench(b) => match &b.which {
             BenchKind::Regress(a) => bench_regress::run(a, &settings),
             BenchKind::Vision(a) => bench_vision::run(&settings, a),
+            BenchKind::Bridge(a) => bench_bridge::run(a, &settings),
         },
     }
 }

@@ -171,38 +171,82 @@ pub fn run(args: &TrainArgs, settings: &Settings) -> anyhow::Result<()> {
     // Fail on an unwritable output before spending minutes labelling and fitting.
     check_writable(&args.out)?;
     let input = load_input(args, settings)?;
-    let table = &input.table;
     let primary = args.split.unwrap_or(settings.training.split);
+    train_and_save(
+        &input,
+        args.regressor,
+        primary,
+        settings,
+        &args.out,
+        &mut std::io::stdout(),
+    )?;
+    Ok(())
+}
+
+/// Load the labelled rows of a `train --session DIR`.
+pub fn session_rows(dir: &Path, settings: &Settings) -> crate::Result<TrainInput> {
+    let args = TrainArgs {
+        features: None,
+        session: Some(dir.to_path_buf()),
+        video: None,
+        tlog: None,
+        video_start: None,
+        time_offset: None,
+        align: None,
+        align_window: 30.0,
+        system: None,
+        origin: None,
+        out: dir.join("model.json"),
+        regressor: RegressorKind::Best,
+        split: None,
+        image: None,
+    };
+    session_input(dir, &args, settings)
+}
+
+/// Validate `regressor` on both splits (`primary` first), fit it on every row and save it
+/// to `out` (and the labelled rows next to it when they were labelled here); the report goes
+/// to `w`.
+pub fn train_and_save(
+    input: &TrainInput,
+    regressor: RegressorKind,
+    primary: SplitKind,
+    settings: &Settings,
+    out: &Path,
+    w: &mut dyn std::io::Write,
+) -> crate::Result<ModelFile> {
+    let table = &input.table;
     let splits = match primary {
         SplitKind::Random => [SplitKind::Random, SplitKind::Blocked],
         SplitKind::Blocked => [SplitKind::Blocked, SplitKind::Random],
     };
-    println!("train {} on {}", args.regressor.name(), input.describe);
+    let io = |e: std::io::Error| crate::Error::Runtime(format!("writing the report: {e}"));
+    writeln!(w, "train {} on {}", regressor.name(), input.describe).map_err(io)?;
     if input.labelled_here {
-        let csv = labelled_csv_path(&args.out);
+        let csv = labelled_csv_path(out);
         write_features(&csv, table)?;
-        println!("wrote the labelled features to {}", csv.display());
+        writeln!(w, "wrote the labelled features to {}", csv.display()).map_err(io)?;
     }
-    println!("{}", metrics_header("validation"));
+    writeln!(w, "{}", metrics_header("validation")).map_err(io)?;
     let mut validation = Validation::new();
     for kind in splits {
         let step = Step::start(&format!(
             "validating on the {} split",
             split_label(kind, settings)
         ));
-        let m = validate(args.regressor, settings, table, kind, input.image)?;
+        let m = validate(regressor, settings, table, kind, input.image)?;
         step.finish();
-        println!("{}", metrics_row(&split_label(kind, settings), &m));
+        writeln!(w, "{}", metrics_row(&split_label(kind, settings), &m)).map_err(io)?;
         validation.insert(format!("{kind:?}").to_lowercase(), m);
     }
     let step = Step::start(&format!(
         "fitting {} on all {} rows",
-        args.regressor.name(),
+        regressor.name(),
         table.rows.len()
     ));
     let t0 = Instant::now();
     let all: Vec<usize> = (0..table.rows.len()).collect();
-    let model = fit_rows(args.regressor, settings, table, &all, input.image)?;
+    let model = fit_rows(regressor, settings, table, &all, input.image)?;
     let secs = t0.elapsed().as_secs_f64();
     step.finish();
     let file = ModelFile::new(
@@ -212,15 +256,17 @@ pub fn run(args: &TrainArgs, settings: &Settings) -> anyhow::Result<()> {
         validation,
         table.rows.len(),
     );
-    file.save(&args.out)?;
-    println!(
+    file.save(out)?;
+    writeln!(
+        w,
         "saved {} ({} fitted on all {} rows in {:.1} s; the validation above is of fits on the training parts)",
-        args.out.display(),
-        args.regressor.name(),
+        out.display(),
+        regressor.name(),
         table.rows.len(),
         secs
-    );
-    Ok(())
+    )
+    .map_err(io)?;
+    Ok(file)
 }
 
 /// Refuse an output path that cannot be created, before any long work.

@@ -18,7 +18,7 @@ pub mod sigma;
 pub mod split;
 pub mod svr;
 
-use nalgebra::Vector3;
+use nalgebra::{Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
@@ -280,6 +280,25 @@ pub fn fit(
         )));
     }
     let features = features_for(kind, reg, has_bbox);
+    // `best` learns from what the camera geometry can explain: rows where the tracker
+    // followed something else (foliage before take-off, a ghost) are left out.
+    let kept;
+    let data = if kind == RegressorKind::Best {
+        match geometric_inliers(data) {
+            Some(idx) if idx.len() < n && idx.len() >= 20 => {
+                tracing::info!(
+                    "best: {} of {n} rows left out: their pixel does not fit the camera the other rows calibrate (tracker on another object?)",
+                    n - idx.len()
+                );
+                kept = data.pick(&idx);
+                kept.view()
+            }
+            _ => data,
+        }
+    } else {
+        data
+    };
+    let _ = data.obs.len();
     // Hold out contiguous stretches of time (with guards) for σ and the model's own choices:
     // neighbouring 25 Hz frames would make both look better than they are on new minutes.
     let every = (1.0 / training.calibration_fraction).round().max(2.0) as usize;
@@ -334,6 +353,55 @@ pub fn fit(
         point,
         sigma,
     })
+}
+
+/// Rows whose pixel agrees with the camera the rows calibrate; `None` if no camera can be
+/// fitted. A consensus search first (DLT on 40 seeded random draws of 12 rows, the camera
+/// most rows agree with within 25 px wins), so that a stretch of frames on the wrong object
+/// cannot bend the starting camera; then two rounds of dropping reprojection errors beyond
+/// max(10 robust σ, 20 px) of the camera refitted on the agreeing rows.
+fn geometric_inliers(data: TrainData) -> Option<Vec<usize>> {
+    use rand::seq::SliceRandom;
+    use rand::SeedableRng;
+    let (w, h) = data.image.unwrap_or((0, 0));
+    let n = data.obs.len();
+    let uv_all: Vec<Vector2<f64>> = data.obs.iter().map(|o| Vector2::new(o.u, o.v)).collect();
+    let agreeing = |cam: &crate::camera::PinholeCamera, limit: f64| -> Vec<usize> {
+        (0..n)
+            .filter(|&i| {
+                cam.project(&data.labels[i])
+                    .is_some_and(|q| (q.u - uv_all[i].x).hypot(q.v - uv_all[i].y) <= limit)
+            })
+            .collect()
+    };
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x0001_e70f_5eed);
+    let all: Vec<usize> = (0..n).collect();
+    let mut idx: Vec<usize> = Vec::new();
+    for _ in 0..40 {
+        let draw: Vec<usize> = all.choose_multiple(&mut rng, 12.min(n)).copied().collect();
+        let uv: Vec<Vector2<f64>> = draw.iter().map(|&i| uv_all[i]).collect();
+        let xyz: Vec<Vector3<f64>> = draw.iter().map(|&i| data.labels[i]).collect();
+        if let Ok(fit) = geometric::calibrate_with(&uv, &xyz, w, h, 0) {
+            let agree = agreeing(&fit.camera, 25.0);
+            if agree.len() > idx.len() {
+                idx = agree;
+            }
+        }
+    }
+    if idx.len() < 12 {
+        idx = all;
+    }
+    for _ in 0..3 {
+        let uv: Vec<Vector2<f64>> = idx.iter().map(|&i| uv_all[i]).collect();
+        let xyz: Vec<Vector3<f64>> = idx.iter().map(|&i| data.labels[i]).collect();
+        let fit = geometric::calibrate(&uv, &xyz, w, h).ok()?;
+        let next = agreeing(&fit.camera, (10.0 * fit.robust_sigma_px).max(20.0));
+        if next == idx {
+            break;
+        }
+        idx = next;
+    }
+    Some(idx)
 }
 
 /// Folds of the cross-fitted σ calibration of `best`.

@@ -54,21 +54,30 @@ pub fn blocked_split(t: &[f64], blocks: usize, every: usize, guard_s: f64) -> Sp
         }
         spans.push((t[order[lo]], t[order[hi - 1]]));
     }
-    let near = |x: f64| {
-        spans
-            .iter()
-            .any(|&(a, b)| x >= a - guard_s && x <= b + guard_s)
-    };
-    let mut train = Vec::new();
-    let mut validation = Vec::new();
-    for i in 0..n {
-        if held[i] {
-            validation.push(i);
-        } else if !near(t[i]) {
-            train.push(i);
+    // On a short recording a full guard would eat most of the training rows: it is halved
+    // until at least half of the rows not held out remain (and dropped after a few halvings).
+    let free = held.iter().filter(|h| !**h).count();
+    let mut guard = guard_s.max(0.0);
+    loop {
+        let near = |x: f64| spans.iter().any(|&(a, b)| x >= a - guard && x <= b + guard);
+        let mut train = Vec::new();
+        let mut validation = Vec::new();
+        for i in 0..n {
+            if held[i] {
+                validation.push(i);
+            } else if !near(t[i]) {
+                train.push(i);
+            }
         }
+        if guard == 0.0 || 2 * train.len() >= free {
+            return Split { train, validation };
+        }
+        guard = if guard < guard_s / 8.0 {
+            0.0
+        } else {
+            guard / 2.0
+        };
     }
-    Split { train, validation }
 }
 
 /// Fold `fold` of `folds` contiguous time folds held out (rows in time order, equal counts),

@@ -102,6 +102,44 @@ pub fn write_truth_csv(path: &Path, fps: f64, truths: &[RenderTruth]) -> Result<
     out.flush().map_err(io)
 }
 
+/// Write every frame of `source` into an MJPG .avi at `path` at `fps`; returns the number of
+/// frames written. Grey frames of the source's size.
+pub fn write_source_mjpg(
+    source: &mut dyn crate::vision::FrameSource,
+    path: &Path,
+    fps: f64,
+) -> Result<u64> {
+    let (w, h) = (source.info().width, source.info().height);
+    let fourcc =
+        VideoWriter::fourcc('M', 'J', 'P', 'G').map_err(|e| Error::Runtime(e.to_string()))?;
+    let mut writer = VideoWriter::new_with_backend(
+        path.to_string_lossy().as_ref(),
+        CAP_FFMPEG,
+        fourcc,
+        fps,
+        Size::new(w as i32, h as i32),
+        false,
+    )
+    .map_err(|e| Error::bad_input(path, format!("cannot create MJPG video: {e}")))?;
+    if !writer.is_opened().unwrap_or(false) {
+        return Err(Error::bad_input(
+            path,
+            "cannot create MJPG video (OpenCV/FFmpeg refused)",
+        ));
+    }
+    let mut n = 0u64;
+    while let Some(frame) = source.next_frame().map_err(Error::from)? {
+        writer
+            .write(&frame.image)
+            .map_err(|e| Error::bad_input(path, format!("writing frame {n}: {e}")))?;
+        n += 1;
+    }
+    writer
+        .release()
+        .map_err(|e| Error::bad_input(path, format!("closing: {e}")))?;
+    Ok(n)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

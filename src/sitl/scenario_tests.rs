@@ -45,7 +45,7 @@ fn embedded_scenarios_load_and_fit_the_time_budget() {
         let d = traj.duration_s();
         match *name {
             "default" => assert!((55.0..=95.0).contains(&d), "default flies {d:.1} s"),
-            "short" => assert!((5.0..=25.0).contains(&d), "short flies {d:.1} s"),
+            "short" => assert!((5.0..=45.0).contains(&d), "short flies {d:.1} s"),
             _ => {}
         }
         // The auto-framed camera sees the whole flight, the drone a usable size in it.

@@ -37,6 +37,11 @@ impl Kalman2d {
         self.accel_sigma = accel_sigma;
     }
 
+    /// Change the measurement noise (pixels, 1 σ).
+    pub fn set_meas_sigma(&mut self, meas_sigma: f64) {
+        self.meas_var = meas_sigma * meas_sigma;
+    }
+
     /// Process noise (white acceleration, pixels/s², 1 σ).
     pub fn accel_sigma(&self) -> f64 {
         self.accel_sigma

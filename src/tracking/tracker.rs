@@ -46,6 +46,12 @@ pub struct Track {
     pub start: (f64, f64),
     /// Farthest distance from `start` so far, pixels.
     pub travel: f64,
+    /// Motion over the current [`MOTION_WINDOW_US`] window: (window start µs, anchor u, v,
+    /// farthest distance from the anchor, pixels).
+    window: (i64, f64, f64, f64),
+    /// Farthest distance from the anchor over the last complete window, pixels (`None`
+    /// until one window has passed).
+    pub recent_travel: Option<f64>,
     /// Set while re-acquiring after coasting (see [`Probation`]).
     probation: Option<Probation>,
     /// Time of the filter state, µs.
@@ -167,6 +173,20 @@ struct Probation {
     jitter_sum: f64,
 }
 
+/// Centroid wobble of a silhouette with attitude, per pixel of size (1 σ) ...
+const CENTROID_WOBBLE: f64 = 0.02;
+/// ... beyond this size, pixels (below it the wobble is under the measurement noise).
+const WOBBLE_FROM_PX: f64 = 120.0;
+/// Window over which a track's recent motion is measured, µs.
+const MOTION_WINDOW_US: i64 = 2_000_000;
+/// A primary whose last window's motion stayed below this fraction of its size is still.
+const STILL_FRACTION: f64 = 0.25;
+/// ... or below this many `primary_min_travel_px` (small ghosts jitter by a few pixels).
+const STILL_TRAVELS: f64 = 1.0;
+/// A candidate that moved this many times farther than the primary over the last motion
+/// window takes over.
+const OUTPACE: f64 = 8.0;
+
 /// The primary track's measurement in one frame: one features-CSV row.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrackObservation {
@@ -249,6 +269,14 @@ impl Tracker {
         for t in &mut self.tracks {
             let dt = (t_us - t.t_us) as f64 * 1e-6;
             t.kf.set_accel_sigma(accel_sigma(&self.s, t.size));
+            // The centroid of a large silhouette shifts with attitude and yaw (arms, gear,
+            // rotors turning into view) by a small fraction of its size: measurement noise
+            // grows with size, or a close drone falls out of its own gate.
+            t.kf.set_meas_sigma(
+                self.s
+                    .meas_sigma_px
+                    .max(CENTROID_WOBBLE * (t.size.0.max(t.size.1) - WOBBLE_FROM_PX).max(0.0)),
+            );
             if dt > 0.0 {
                 t.hold_size.0 *= 1.0 - HOLD_DECAY;
                 t.hold_size.1 *= 1.0 - HOLD_DECAY;
@@ -276,10 +304,11 @@ impl Tracker {
         let mut taken = vec![false; blobs.len()];
         for &i in &order {
             let t = &self.tracks[i];
-            // Not much larger than the smoothed area, not much smaller than the held one (a
+            // Not much larger than the smoothed or the last area (a drone closing in at 10 m
+            // grows faster than the smoothing follows), not much smaller than the held one (a
             // fragment shrinking behind a post fails this; the fragments together pass).
             let plausible = |b: &Blob| {
-                b.area <= self.s.area_ratio_max * t.area
+                b.area <= self.s.area_ratio_max * t.area.max(t.last_blob.area)
                     && b.area * self.s.area_ratio_max >= t.hold_area.max(t.area)
             };
             let gate = |b: &Blob| {
@@ -354,6 +383,11 @@ impl Tracker {
                 t.hold_size = (t.hold_size.0.max(t.size.0), t.hold_size.1.max(t.size.1));
                 t.hold_area = t.hold_area.max(t.area);
                 t.travel = t.travel.max((b.u - t.start.0).hypot(b.v - t.start.1));
+                t.window.3 = t.window.3.max((b.u - t.window.1).hypot(b.v - t.window.2));
+                if t_us - t.window.0 >= MOTION_WINDOW_US {
+                    t.recent_travel = Some(t.window.3);
+                    t.window = (t_us, b.u, b.v, 0.0);
+                }
                 t.blob = Some(b);
                 t.last_blob = b;
                 if !t.confirmed && t.hits >= self.s.confirm_hits {
@@ -435,6 +469,8 @@ impl Tracker {
                 hold_area: b.area,
                 start: (b.u, b.v),
                 travel: 0.0,
+                window: (t_us, b.u, b.v, 0.0),
+                recent_travel: None,
                 t_us,
                 last_dt: 0.04,
             });
@@ -444,20 +480,48 @@ impl Tracker {
                 self.stats.confirmed += 1;
             }
         }
-        if self.primary.is_none() {
-            let best = self
-                .tracks
+        // A primary candidate has a long, regular history and has moved; among candidates
+        // the one that moved farthest wins (foliage and ghosts wobble in place, a flying
+        // drone crosses the image).
+        let size_of = |t: &Track| t.size.0.max(t.size.1).max(1.0);
+        let candidate = |t: &Track| {
+            t.confirmed
+                && t.hits >= s.primary_min_hits
+                && t.area_jitter <= s.primary_max_area_jitter
+                && t.travel >= s.primary_min_travel_px
+                && t.blob.is_some()
+        };
+        let best = self
+            .tracks
+            .iter()
+            .filter(|t| candidate(t) && Some(t.id) != self.primary)
+            .max_by(|a, b| a.travel.total_cmp(&b.travel))
+            .map(|t| t.id);
+        // The primary is sticky, except that a primary which has sat still for a whole
+        // motion window (a ghost it kept out of the background, a tree) gives way to a
+        // candidate that is moving now.
+        let stale_primary = self.primary().is_some_and(|p| {
+            p.recent_travel.is_some_and(|r| {
+                r < (STILL_FRACTION * size_of(p)).max(STILL_TRAVELS * s.primary_min_travel_px)
+            })
+        });
+        let primary_recent = self.primary().and_then(|p| p.recent_travel);
+        let recent = |id: u64| {
+            self.tracks
                 .iter()
-                .filter(|t| {
-                    t.confirmed
-                        && t.hits >= s.primary_min_hits
-                        && t.area_jitter <= s.primary_max_area_jitter
-                        && t.travel >= s.primary_min_travel_px
-                        && t.blob.is_some()
-                })
-                .max_by_key(|t| (t.hits, std::cmp::Reverse(t.id)));
-            if let Some(t) = best {
-                self.primary = Some(t.id);
+                .find(|t| t.id == id)
+                .and_then(|t| t.recent_travel.map(|r| (r, size_of(t))))
+        };
+        let moving_now = |id: u64| recent(id).is_some_and(|(r, size)| r >= size);
+        // ... and so does one whose candidate crossed many times more image lately (a
+        // flickering edge of foliage that took the primary before the drone took off).
+        let outpaced = |id: u64| {
+            primary_recent
+                .is_some_and(|p| recent(id).is_some_and(|(r, size)| r >= size && r >= OUTPACE * p))
+        };
+        if let Some(id) = best {
+            if self.primary.is_none() || (stale_primary && moving_now(id)) || outpaced(id) {
+                self.primary = Some(id);
                 self.stats.primaries += 1;
             }
         }

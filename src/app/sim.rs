@@ -1,0 +1,403 @@
+//! `groundcam sim`: the operator's whole workflow on a simulated flight.
+//!
+//! 1. **Collection** (GNSS good): the scenario's collect phase is rendered through its ground
+//!    camera and run through the vision front end; the simulated autopilot's telemetry for the
+//!    same minutes is written as the session tlog. Both go into a `collect`-style session
+//!    folder (`DIR/collect/`), which is labelled and trained exactly as `train --session` does.
+//!    This part runs as fast as the machine allows: nothing in it depends on wall time.
+//! 2. **Landing** (GNSS lost): the simulated autopilot runs on a UDP loopback socket in real
+//!    time, the rendered camera delivers frames at their exposure times, and the real bridge
+//!    (`run_bridge`, unchanged) sends VISION_POSITION_ESTIMATE to it.
+//! 3. **Scoring**: what the vehicle received, against the true trajectory in its EKF frame
+//!    ([`crate::sitl::score`]), plus the unsmoothed regressor output against the same truth
+//!    (the smoother's benefit, measured), metrics JSON and the paper's plots.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use nalgebra::Vector3;
+use serde::Serialize;
+
+use crate::app::plots::{write_plots, PlotData};
+use crate::app::progress::Step;
+use crate::app::run::estimator_for;
+use crate::app::sitl_run::{fly_bridge, FlightSetup};
+use crate::bridge::run::BridgeReport;
+use crate::bridge::vision_thread::SourceFactory;
+use crate::cli::SimArgs;
+use crate::clock::SystemClock;
+use crate::config::Settings;
+use crate::error::{Error, Result};
+use crate::features::FeatureWriter;
+use crate::geo::autopilot::{EkfFrame, NedConvention, SiteToEkf};
+use crate::link::GeoPoint;
+use crate::regress::metrics::{metrics, Metrics};
+use crate::regress::model_file::Validation;
+use crate::regress::settings::SplitKind;
+use crate::regress::RegressorKind;
+use crate::session::{SessionInfo, SessionPaths};
+use crate::sitl::autopilot::SimAutopilot;
+use crate::sitl::scenario::Scenario;
+use crate::sitl::score::{score, CameraFrame, RunScore, ScoreInput};
+use crate::sitl::trajectory::Phase;
+use crate::sitl::vehicle::{run_offline, write_tlog};
+use crate::sitl::world::{FrameTruth, Timing, World, WorldSource};
+use crate::vision::{FrameSource, VisionPipeline};
+
+/// GNSS-good time flown with the bridge before the first outage, seconds. In the field the
+/// bridge runs from take-off, long before GNSS fails: by then it has the fix, the EKF origin,
+/// the attitude stream and a settled primary track. The landing run starts this long before
+/// the outage (overlapping the end of the collection if need be) to stand for that.
+const LEAD_S: f64 = 12.0;
+
+/// Everything a sim run measured (the `--json` object; DESIGN.md §4 fields at the top).
+#[derive(Debug, Clone, Serialize)]
+pub struct SimReport {
+    pub scenario: String,
+    #[serde(flatten)]
+    pub score: RunScore,
+    /// The regressor's own positions (before the 3D smoother) against the same truth, for
+    /// the frames whose estimate was sent.
+    pub metrics_unsmoothed: Metrics,
+    /// The bridge's own capture → write latency, ms.
+    pub bridge_latency_ms: LatencyPair,
+    /// Detection + tracking per frame on the landing, ms (p50).
+    pub processing_p50_ms: f64,
+    /// The trained model's validation (random and time-blocked splits) on the collection.
+    pub training: Validation,
+    /// Collection frames with a confirmed track / labelled for training.
+    pub collection_frames: u64,
+    pub collection_tracked: u64,
+    /// Where the outputs went.
+    pub out_dir: PathBuf,
+    pub plots: Vec<PathBuf>,
+}
+
+/// p50/p99 pair, ms.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct LatencyPair {
+    pub p50: f64,
+    pub p99: f64,
+}
+
+/// Resolve `--scenario`: a file if one exists at that path, else an embedded name.
+pub fn load_scenario(arg: Option<&str>) -> Result<Scenario> {
+    let arg = arg.unwrap_or("default");
+    let path = Path::new(arg);
+    if path.exists() {
+        return Scenario::load(path);
+    }
+    let name = path
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or(arg)
+        .to_string();
+    Scenario::embedded(&name).ok_or_else(|| {
+        Error::Usage(format!(
+            "scenario {arg}: no such file, and no embedded scenario of that name (default, short)"
+        ))
+    })
+}
+
+/// Run the whole workflow of `scenario` into `out_dir`; progress and the training report go
+/// to `log`.
+pub fn simulate(
+    scenario: &Scenario,
+    settings: &Settings,
+    out_dir: &Path,
+    log: &mut dyn std::io::Write,
+) -> Result<SimReport> {
+    std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, "create", e))?;
+    let world = Arc::new(World::new(scenario)?);
+    let collect = scenario.phase_windows(&world.trajectory, Phase::Collect);
+    if collect.is_empty() {
+        return Err(Error::bad_input(
+            format!("<scenario {}>", scenario.name),
+            "no segment has phase = \"collect\": nothing to train on",
+        ));
+    }
+    let outages: Vec<(f64, f64)> = scenario
+        .outages(&world.trajectory)?
+        .iter()
+        .map(|o| (o.start_s, o.end_s))
+        .collect();
+    let first_outage = outages.first().copied().ok_or_else(|| {
+        Error::bad_input(
+            format!("<scenario {}>", scenario.name),
+            "no [[gnss_outage]]: the bridge would never send",
+        )
+    })?;
+
+    // 1. Collection session and training.
+    let session_dir = out_dir.join("collect");
+    let (frames, tracked) = record_collection(&world, &collect, settings, &session_dir)?;
+    let model_path = out_dir.join("model.json");
+    let input = crate::app::train::session_rows(&session_dir, settings)?;
+    let model = crate::app::train::train_and_save(
+        &input,
+        RegressorKind::Best,
+        SplitKind::Blocked,
+        settings,
+        &model_path,
+        log,
+    )?;
+
+    // 2. Landing with the bridge, in real time.
+    let begin_s = (first_outage.0 - LEAD_S).max(0.0);
+    let end_s = world.trajectory.duration_s();
+    let step = Step::start(&format!(
+        "flying {:.0} s with the bridge (GNSS lost at {:.1} s)",
+        end_s - begin_s,
+        first_outage.0 - begin_s
+    ));
+    let landing = fly_landing(&world, settings, &model_path, out_dir, begin_s, end_s)?;
+    step.finish();
+
+    // 3. Scores.
+    let vehicle = &landing.vehicle;
+    let camera_frames: Vec<CameraFrame> = landing
+        .frames
+        .iter()
+        .map(|f| CameraFrame {
+            capture_us: f.t_us as u64,
+            t_s: f.t_s,
+            visible: f.visible,
+        })
+        .collect();
+    let run = score(
+        &ScoreInput {
+            vision: &landing.vision,
+            start_monotonic_us: landing.start_us,
+            outages: &outages,
+            recover_after_s: settings.gnss.recover_after_s,
+            frames: &camera_frames,
+        },
+        |t, origin| Some(vehicle.truth_in_ekf(t, origin)),
+    );
+    let origin = vehicle.origin();
+    let (mut raw, mut smooth, mut truth, mut t_s) = (vec![], vec![], vec![], vec![]);
+    if let Some(o) = origin {
+        for e in &landing.bridge.estimates {
+            let t = (e.capture_us as f64 - landing.start_us as f64) * 1e-6;
+            raw.push(Vector3::from(e.raw_ned));
+            smooth.push(Vector3::from(e.ned));
+            truth.push(vehicle.truth_in_ekf(t, o));
+            t_s.push(t);
+        }
+    }
+    let camera = origin.map(|o| {
+        SiteToEkf::new(
+            scenario.site_origin(),
+            EkfFrame::new(o, NedConvention::ArduPilot),
+        )
+        .point(&world.camera.centre)
+    });
+    let plots = if truth.is_empty() {
+        Vec::new()
+    } else {
+        write_plots(
+            &out_dir.join("plots"),
+            &PlotData {
+                title: &format!("sim {}", scenario.name),
+                t_s: &t_s,
+                truth: &truth,
+                estimate: &smooth,
+                camera,
+            },
+        )?
+    };
+    let report = SimReport {
+        scenario: scenario.name.clone(),
+        score: run,
+        metrics_unsmoothed: metrics(&raw, &truth, None),
+        bridge_latency_ms: LatencyPair {
+            p50: landing.bridge.latency.p50,
+            p99: landing.bridge.latency.p99,
+        },
+        processing_p50_ms: landing.bridge.processing.p50,
+        training: model.validation.clone(),
+        collection_frames: frames,
+        collection_tracked: tracked,
+        out_dir: out_dir.to_path_buf(),
+        plots,
+    };
+    let json = serde_json::to_string_pretty(&report).expect("report serialises");
+    let path = out_dir.join("metrics.json");
+    std::fs::write(&path, json + "\n").map_err(|e| Error::io(&path, "write", e))?;
+    Ok(report)
+}
+
+/// Render the collection windows into a session folder: `telemetry.tlog` (the autopilot's
+/// messages, UNIX-stamped), `features.csv` (frames on the same clock) and `session.json`.
+/// Returns (frames, frames with a track).
+fn record_collection(
+    world: &Arc<World>,
+    windows: &[(f64, f64)],
+    settings: &Settings,
+    dir: &Path,
+) -> Result<(u64, u64)> {
+    let scenario = &world.scenario;
+    let paths = SessionPaths::new(dir);
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, "create", e))?;
+    let start_unix_us = (scenario.start_unix_s * 1e6).round() as u64;
+    let end_s = windows.last().map_or(0.0, |w| w.1) + 1.0;
+    let mut vehicle = SimAutopilot::from_scenario(scenario)?;
+    let telemetry = run_offline(&mut vehicle, (end_s * 1e6) as u64);
+    write_tlog(&paths.telemetry(), &telemetry, start_unix_us)?;
+
+    let truth = Arc::new(Mutex::new(Vec::new()));
+    let mut source = WorldSource::new(
+        world.clone(),
+        windows,
+        Timing::Free {
+            base_us: start_unix_us as i64,
+        },
+        truth,
+    );
+    let info = source.info().clone();
+    SessionInfo {
+        format_version: 1,
+        software: format!("groundcam {} sim", env!("CARGO_PKG_VERSION")),
+        started_unix_s: scenario.start_unix_s,
+        source: info.name.clone(),
+        width: info.width,
+        height: info.height,
+        fps: info.fps.unwrap_or(0.0),
+        mavlink: "sim (offline)".into(),
+        video: false,
+        config: serde_json::to_value(settings).unwrap_or_default(),
+    }
+    .save(&paths.info())?;
+    let mut pipeline = VisionPipeline::new(&settings.vision, &settings.tracking);
+    let mut writer = FeatureWriter::create(&paths.features(), true, false)?;
+    let bar = crate::app::progress::bar(info.frame_count.unwrap_or(0), "collection flight");
+    let s =
+        crate::app::detect::run_detect(&mut source, &mut pipeline, &mut writer, Some(&bar), None)?;
+    bar.finish_and_clear();
+    Ok((s.frames, s.with_track))
+}
+
+struct Landing {
+    vehicle: SimAutopilot,
+    vision: Vec<crate::sitl::vehicle::ReceivedVision>,
+    start_us: u64,
+    frames: Vec<FrameTruth>,
+    bridge: BridgeReport,
+}
+
+fn fly_landing(
+    world: &Arc<World>,
+    settings: &Settings,
+    model_path: &Path,
+    out_dir: &Path,
+    begin_s: f64,
+    end_s: f64,
+) -> Result<Landing> {
+    let (estimator, file) = estimator_for(model_path, settings)?;
+    let mut vehicle = SimAutopilot::from_scenario(&world.scenario)?;
+    let begin_us = (begin_s * 1e6).round() as u64;
+    // Fly the vehicle up to the start of the landing run without anyone listening.
+    let _ = run_offline(&mut vehicle, begin_us);
+    let truth = Arc::new(Mutex::new(Vec::new()));
+    let (w, t) = (world.clone(), truth.clone());
+    let flight = fly_bridge(
+        vehicle,
+        settings,
+        estimator,
+        SystemClock::shared(),
+        FlightSetup {
+            begin_us,
+            tlog: Some(out_dir.join("landing.tlog")),
+            site: file.origin.map(|o| GeoPoint {
+                lat_deg: o.lat_deg,
+                lon_deg: o.lon_deg,
+                alt_msl_m: o.alt_m,
+            }),
+        },
+        move |clock, start_us| -> SourceFactory {
+            Box::new(move || {
+                Ok(Box::new(WorldSource::new(
+                    w,
+                    &[(begin_s, end_s)],
+                    Timing::Live {
+                        clock,
+                        base_us: start_us as i64,
+                    },
+                    t,
+                )) as Box<dyn FrameSource>)
+            })
+        },
+    )?;
+    let frames = truth.lock().unwrap().clone();
+    Ok(Landing {
+        vehicle: flight.vehicle,
+        vision: flight.vision,
+        start_us: flight.start_us,
+        frames,
+        bridge: flight.bridge,
+    })
+}
+
+/// Print the short human report.
+pub fn print_report(r: &SimReport, w: &mut dyn std::io::Write) -> std::io::Result<()> {
+    let s = &r.score;
+    let m = &s.metrics.axes;
+    writeln!(
+        w,
+        "sim {}: landing with GNSS lost, flown with the bridge",
+        r.scenario
+    )?;
+    writeln!(
+        w,
+        "  estimates: {} received, first {} after the outage began, {:.1} % of outage frames covered, {:.1} Hz, {} while GNSS was good",
+        s.received,
+        s.first_estimate_s
+            .map_or("never".to_string(), |t| format!("{t:.2} s")),
+        100.0 * s.coverage,
+        s.rate_hz,
+        s.sent_while_good
+    )?;
+    writeln!(
+        w,
+        "  error (sent, smoothed): horizontal p95 {:.2} m, vertical p95 {:.2} m | MAD n {:.2} e {:.2} d {:.2} m",
+        s.metrics.horizontal_p95, m.d.p95, m.n.mad, m.e.mad, m.d.mad
+    )?;
+    let u = &r.metrics_unsmoothed;
+    writeln!(
+        w,
+        "  error (regressor alone):  horizontal p95 {:.2} m, vertical p95 {:.2} m | MAD n {:.2} e {:.2} d {:.2} m",
+        u.horizontal_p95, u.axes.d.p95, u.axes.n.mad, u.axes.e.mad, u.axes.d.mad
+    )?;
+    writeln!(
+        w,
+        "  latency capture → vehicle: p50 {:.2} ms, p99 {:.2} ms (bridge capture → written p50 {:.2} ms, p99 {:.2} ms)",
+        s.latency_ms.p50, s.latency_ms.p99, r.bridge_latency_ms.p50, r.bridge_latency_ms.p99
+    )?;
+    writeln!(
+        w,
+        "  wrote {}/metrics.json, model.json, collect/ (session), landing.tlog, plots/",
+        r.out_dir.display()
+    )
+}
+
+/// `groundcam sim`.
+pub fn run(args: &SimArgs, settings: &Settings) -> anyhow::Result<()> {
+    crate::vision::capture::quiet_opencv_logging();
+    opencv::core::set_num_threads(1).map_err(|e| Error::Runtime(e.to_string()))?;
+    let scenario = load_scenario(args.scenario.as_deref())?;
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("sim-out").join(&scenario.name));
+    let report = if args.json {
+        simulate(&scenario, settings, &out, &mut std::io::stderr())?
+    } else {
+        simulate(&scenario, settings, &out, &mut std::io::stdout())?
+    };
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print_report(&report, &mut std::io::stdout())?;
+    }
+    Ok(())
+}

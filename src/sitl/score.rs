@@ -1,0 +1,230 @@
+//! Scoring a SITL run from what actually crossed the socket: every VISION_POSITION_ESTIMATE
+//! the simulated vehicle received, against the truth at the frame's capture time, in the
+//! vehicle's EKF-origin NED frame. Pure: the caller supplies the truth as a function.
+//!
+//! The figures are the DESIGN.md §4 "replay/sim JSON": `metrics`, `first_estimate_s`,
+//! `coverage`, `sent_while_good`, `rate_hz`, `latency_ms`.
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use super::vehicle::ReceivedVision;
+use crate::geo::Geodetic;
+use crate::regress::metrics::{metrics, percentile, Metrics};
+
+/// Capture → on-the-socket latency, milliseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct LatencyFigures {
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+}
+
+/// The scores of one SITL run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunScore {
+    /// Estimates received against the truth (EKF-origin NED, metres).
+    pub metrics: Metrics,
+    /// Outage start → first estimate received, seconds (`None`: none arrived).
+    pub first_estimate_s: Option<f64>,
+    /// Share of outage frames with a visible drone that produced a received estimate.
+    pub coverage: f64,
+    /// Estimates received while GNSS was good (outside outages and their recovery tails).
+    pub sent_while_good: u64,
+    /// Estimates received in the `recover_after_s` tail after an outage ended (the bridge
+    /// keeps sending until it trusts GNSS again; by design, not counted as a fault).
+    pub sent_in_recovery: u64,
+    /// Estimates per second of outage time in which they flowed (first to last), Hz.
+    pub rate_hz: f64,
+    /// Frame capture → message received by the vehicle, ms.
+    pub latency_ms: LatencyFigures,
+    /// Frames the camera delivered inside outages with the drone visible.
+    pub outage_frames: u64,
+    /// Estimates received in total.
+    pub received: u64,
+}
+
+/// One camera frame, for coverage.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CameraFrame {
+    /// Capture stamp on the bridge's monotonic clock, µs (what VISION_POSITION_ESTIMATE.usec
+    /// carries for this frame).
+    pub capture_us: u64,
+    /// Vehicle seconds of the capture.
+    pub t_s: f64,
+    /// The drone was in the image.
+    pub visible: bool,
+}
+
+/// What to score.
+pub struct ScoreInput<'a> {
+    /// Everything the vehicle received, in order.
+    pub vision: &'a [ReceivedVision],
+    /// Bridge monotonic µs of vehicle time 0 (both share a clock in SITL).
+    pub start_monotonic_us: u64,
+    /// Outage windows, vehicle seconds.
+    pub outages: &'a [(f64, f64)],
+    /// The bridge's GNSS recovery hysteresis, seconds.
+    pub recover_after_s: f64,
+    /// The frames the camera delivered.
+    pub frames: &'a [CameraFrame],
+}
+
+fn in_windows(w: &[(f64, f64)], t: f64) -> Option<usize> {
+    w.iter().position(|&(a, b)| t >= a && t < b)
+}
+
+/// Score a run. `truth(t_s, origin)`: the true position at vehicle second `t_s` in the
+/// NED frame of EKF origin `origin` (`None` where the truth is unknown, e.g. a log gap).
+pub fn score(
+    input: &ScoreInput,
+    truth: impl Fn(f64, Geodetic) -> Option<Vector3<f64>>,
+) -> RunScore {
+    let capture_s = |v: &ReceivedVision| (v.usec as f64 - input.start_monotonic_us as f64) * 1e-6;
+    let mut est = Vec::new();
+    let mut tru = Vec::new();
+    let mut latency = Vec::new();
+    let (mut good, mut tail) = (0u64, 0u64);
+    for v in input.vision {
+        let rx_s = v.t_us as f64 * 1e-6;
+        latency.push((rx_s - capture_s(v)) * 1e3);
+        if in_windows(input.outages, rx_s).is_none() {
+            let after_end = input
+                .outages
+                .iter()
+                .any(|&(_, b)| rx_s >= b && rx_s < b + input.recover_after_s + 1.0);
+            if after_end {
+                tail += 1;
+            } else {
+                good += 1;
+            }
+        }
+        if let Some(t) = v.origin.and_then(|o| truth(capture_s(v), o)) {
+            est.push(v.position_ned_m);
+            tru.push(t);
+        }
+    }
+    let first_estimate_s = input.outages.first().and_then(|&(a, b)| {
+        input
+            .vision
+            .iter()
+            .map(|v| v.t_us as f64 * 1e-6)
+            .find(|&t| t >= a && t < b)
+            .map(|t| t - a)
+    });
+    let mut sent: Vec<u64> = input.vision.iter().map(|v| v.usec).collect();
+    sent.sort_unstable();
+    let outage_frames: Vec<&CameraFrame> = input
+        .frames
+        .iter()
+        .filter(|f| f.visible && in_windows(input.outages, f.t_s).is_some())
+        .collect();
+    let covered = outage_frames
+        .iter()
+        .filter(|f| sent.binary_search(&f.capture_us).is_ok())
+        .count();
+    let in_outage: Vec<f64> = input
+        .vision
+        .iter()
+        .map(|v| v.t_us as f64 * 1e-6)
+        .filter(|&t| in_windows(input.outages, t).is_some())
+        .collect();
+    let rate_hz = match (in_outage.first(), in_outage.last()) {
+        (Some(a), Some(b)) if b > a => (in_outage.len() - 1) as f64 / (b - a),
+        _ => 0.0,
+    };
+    RunScore {
+        metrics: metrics(&est, &tru, None),
+        first_estimate_s,
+        coverage: covered as f64 / outage_frames.len().max(1) as f64,
+        sent_while_good: good,
+        sent_in_recovery: tail,
+        rate_hz,
+        latency_ms: LatencyFigures {
+            p50: percentile(&latency, 0.5),
+            p99: percentile(&latency, 0.99),
+            max: latency.iter().copied().fold(0.0, f64::max),
+        },
+        outage_frames: outage_frames.len() as u64,
+        received: input.vision.len() as u64,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn vision(t_us: u64, usec: u64, x: f64) -> ReceivedVision {
+        ReceivedVision {
+            t_us,
+            sender: (1, 197),
+            usec,
+            position_ned_m: Vector3::new(x, 0.0, -5.0),
+            attitude_rad: [0.0; 3],
+            covariance: [0.0; 21],
+            reset_counter: 0,
+            in_outage: true,
+            origin: Some(Geodetic::new(47.0, 8.0, 400.0)),
+            source_set: 1,
+        }
+    }
+
+    #[test]
+    fn scores_what_arrived_against_the_truth_at_capture_time() {
+        let start = 1_000_000_000u64;
+        // Outage 10–20 s; frames every 40 ms from 9 to 20 s, all visible.
+        let frames: Vec<CameraFrame> = (225..500)
+            .map(|k| CameraFrame {
+                capture_us: start + k * 40_000,
+                t_s: k as f64 * 0.04,
+                visible: true,
+            })
+            .collect();
+        // Estimates for every frame from 10.2 s on, received 3 ms after capture, 0.5 m off;
+        // one stray estimate at 5 s (GNSS good) and one at 21 s (recovery tail).
+        let mut v: Vec<ReceivedVision> = frames
+            .iter()
+            .filter(|f| f.t_s >= 10.2)
+            .map(|f| vision(f.capture_us - start + 3_000, f.capture_us, f.t_s + 0.5))
+            .collect();
+        v.insert(0, vision(5_000_000, start + 4_990_000, 5.0));
+        v.push(vision(21_000_000, start + 20_990_000, 21.0));
+        let input = ScoreInput {
+            vision: &v,
+            start_monotonic_us: start,
+            outages: &[(10.0, 20.0)],
+            recover_after_s: 10.0,
+            frames: &frames,
+        };
+        let s = score(&input, |t, _| Some(Vector3::new(t, 0.0, -5.0)));
+        assert_eq!(s.sent_while_good, 1);
+        assert_eq!(s.sent_in_recovery, 1);
+        assert!((s.first_estimate_s.unwrap() - 0.203).abs() < 1e-6);
+        assert_eq!(s.outage_frames, 250);
+        assert!((s.coverage - 245.0 / 250.0).abs() < 1e-9, "{}", s.coverage);
+        assert!((s.rate_hz - 25.0).abs() < 0.01, "{}", s.rate_hz);
+        assert!((s.latency_ms.p50 - 3.0).abs() < 1e-6);
+        // The good-time stray is scored too (0 m off); the rest 0.5 m.
+        assert!((s.metrics.axes.n.mean - 0.5).abs() < 0.01);
+    }
+
+    #[test]
+    fn nothing_received_scores_zero_coverage_and_no_first_estimate() {
+        let frames = [CameraFrame {
+            capture_us: 10,
+            t_s: 1.0,
+            visible: true,
+        }];
+        let input = ScoreInput {
+            vision: &[],
+            start_monotonic_us: 0,
+            outages: &[(0.0, 2.0)],
+            recover_after_s: 10.0,
+            frames: &frames,
+        };
+        let s = score(&input, |_, _| None);
+        assert_eq!(s.first_estimate_s, None);
+        assert_eq!(s.coverage, 0.0);
+        assert_eq!(s.metrics.samples, 0);
+    }
+}

@@ -1,0 +1,172 @@
+//! End to end in software: `sim` on the short scenario (collection → train → landing with the
+//! bridge over UDP loopback, scored from what crossed the socket), then `replay` of a tlog
+//! and a video generated here from the same scenario, twice, with an injected outage.
+//!
+//! The bounds asserted are the short scenario's (a landing 10 m in front of the camera, down
+//! to the ground, from 30 s of collection); the default scenario's figures are printed by
+//! `groundcam sim` and quoted in the README.
+
+use std::sync::{Arc, Mutex};
+
+use groundcam::app::replay::{replay, ReplayJob, VideoStart};
+use groundcam::app::sim::simulate;
+use groundcam::config::Settings;
+use groundcam::sim::video::write_source_mjpg;
+use groundcam::sitl::autopilot::SimAutopilot;
+use groundcam::sitl::gnss::GnssOutage;
+use groundcam::sitl::scenario::Scenario;
+use groundcam::sitl::vehicle::{run_offline, write_tlog};
+use groundcam::sitl::world::{Timing, World, WorldSource};
+use groundcam::telemetry::tlog::{read_file, TlogSlice};
+
+fn records(path: &std::path::Path) -> usize {
+    let data = read_file(path).unwrap();
+    let mut it = TlogSlice::new(&data);
+    let n = it.by_ref().count();
+    assert!(
+        it.report().is_clean(),
+        "{}: {}",
+        path.display(),
+        it.report()
+    );
+    n
+}
+
+#[test]
+fn sim_short_then_replay_of_a_generated_log() {
+    let dir = tempfile::tempdir().unwrap();
+    let scenario = Scenario::embedded("short").unwrap();
+    let settings = Settings::default();
+
+    // --- sim ---
+    let out = dir.path().join("sim");
+    let report = simulate(&scenario, &settings, &out, &mut std::io::sink()).unwrap();
+    let s = &report.score;
+    eprintln!(
+        "sim short: h p95 {:.2} m, v p95 {:.2} m, first {:?} s, coverage {:.3}, rate {:.1} Hz, good {}, latency p50 {:.2} ms p99 {:.2} ms; unsmoothed h p95 {:.2} m",
+        s.metrics.horizontal_p95,
+        s.metrics.axes.d.p95,
+        s.first_estimate_s,
+        s.coverage,
+        s.rate_hz,
+        s.sent_while_good,
+        s.latency_ms.p50,
+        s.latency_ms.p99,
+        report.metrics_unsmoothed.horizontal_p95
+    );
+    assert_eq!(s.sent_while_good, 0, "estimates while GNSS was good");
+    let first = s.first_estimate_s.expect("an estimate during the outage");
+    assert!(first <= 1.0, "first estimate {first} s after the outage");
+    assert!(s.coverage >= 0.8, "coverage {}", s.coverage);
+    assert!(s.rate_hz > 20.0 && s.rate_hz < 26.0, "rate {}", s.rate_hz);
+    assert!(
+        s.metrics.horizontal_p95 <= 8.0,
+        "horizontal p95 {}",
+        s.metrics.horizontal_p95
+    );
+    assert!(
+        s.metrics.axes.d.p95 <= 1.0,
+        "vertical p95 {}",
+        s.metrics.axes.d.p95
+    );
+    // The outputs a user looks at.
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    for key in [
+        "metrics",
+        "first_estimate_s",
+        "coverage",
+        "sent_while_good",
+        "rate_hz",
+        "latency_ms",
+    ] {
+        assert!(json.get(key).is_some(), "metrics.json lacks {key}");
+    }
+    assert_eq!(report.plots.len(), 3);
+    for p in &report.plots {
+        assert!(
+            std::fs::metadata(p).unwrap().len() > 1000,
+            "{}",
+            p.display()
+        );
+    }
+    let landing = records(&out.join("landing.tlog"));
+    assert!(landing > 100, "{landing} records");
+    assert!(out.join("collect/telemetry.tlog").exists());
+
+    // --- replay: the whole flight's telemetry as a tlog, the landing's video as a file ---
+    let world = Arc::new(World::new(&scenario).unwrap());
+    let mut vehicle = SimAutopilot::from_scenario(&scenario).unwrap();
+    let end_s = world.trajectory.duration_s();
+    let frames = run_offline(&mut vehicle, (end_s * 1e6) as u64);
+    let tlog = dir.path().join("flight.tlog");
+    write_tlog(&tlog, &frames, (scenario.start_unix_s * 1e6) as u64).unwrap();
+    let outage = scenario.outages(&world.trajectory).unwrap()[0].clone();
+    let begin_s = outage.start_s - 8.0;
+    let video = dir.path().join("landing.avi");
+    let mut source = WorldSource::new(
+        world.clone(),
+        &[(begin_s, end_s)],
+        Timing::Free { base_us: 0 },
+        Arc::new(Mutex::new(Vec::new())),
+    );
+    write_source_mjpg(&mut source, &video, world.fps()).unwrap();
+    let job = ReplayJob {
+        tlog: tlog.clone(),
+        video: video.clone(),
+        model: out.join("model.json"),
+        // The video's first frame is begin_s into the log (frames on the 25 Hz grid).
+        video_start: VideoStart::Offset((begin_s * 25.0).ceil() / 25.0),
+        outages: vec![
+            GnssOutage::parse_window(&format!("{}:{}", outage.start_s, end_s + 5.0)).unwrap(),
+        ],
+        speed: 1.0,
+        record: Some(dir.path().join("replay.tlog")),
+        system: None,
+    };
+    let a = replay(&job, &settings).unwrap();
+    let b = replay(&job, &settings).unwrap();
+    for r in [&a, &b] {
+        let s = &r.score;
+        eprintln!(
+            "replay: h p95 {:.2} m, v p95 {:.2} m, first {:?} s, coverage {:.3}, {} estimates, good {}",
+            s.metrics.horizontal_p95,
+            s.metrics.axes.d.p95,
+            s.first_estimate_s,
+            s.coverage,
+            s.metrics.samples,
+            s.sent_while_good
+        );
+        assert_eq!(s.sent_while_good, 0);
+        assert!(s.first_estimate_s.is_some_and(|t| t <= 1.0), "{s:?}");
+        assert!(s.coverage >= 0.75, "coverage {}", s.coverage);
+        assert!(
+            s.metrics.horizontal_p95 <= 8.0,
+            "{}",
+            s.metrics.horizontal_p95
+        );
+        // Scored from messages that crossed the socket: the vehicle heard what was sent.
+        assert!(
+            s.received as f64 >= 0.99 * r.sent as f64,
+            "{} of {}",
+            s.received,
+            r.sent
+        );
+    }
+    // Run after run: the same frames produce the same positions; only which frame is the
+    // first after the GNSS monitor trips may differ by a frame or two.
+    let (ma, mb) = (&a.score.metrics, &b.score.metrics);
+    assert!(
+        ma.samples.abs_diff(mb.samples) <= 3,
+        "{} vs {}",
+        ma.samples,
+        mb.samples
+    );
+    assert!(
+        (ma.horizontal_p95 - mb.horizontal_p95).abs() <= 0.05 * ma.horizontal_p95.max(0.1),
+        "{} vs {}",
+        ma.horizontal_p95,
+        mb.horizontal_p95
+    );
+    assert!(records(&dir.path().join("replay.tlog")) > 100);
+}
