@@ -589,6 +589,28 @@ mod tests {
     }
 
     #[test]
+    fn a_ghost_that_took_the_primary_gives_way_to_the_drone() {
+        let s = TrackingSettings::default();
+        let mut tr = Tracker::new(&s);
+        // A flickering patch of foliage: wobbles by a few pixels, steady area.
+        let ghost = |k: i64| blob(1000.0 + 6.0 * ((k as f64) * 0.7).sin(), 500.0, 64.0);
+        for k in 0..40 {
+            tr.update(k * DT, k as u64, &[ghost(k)]);
+        }
+        let ghost_id = tr.primary().expect("the ghost became primary").id;
+        // The drone takes off at k = 40 and crosses the image at 100 px/s.
+        let mut last = None;
+        for k in 40..200 {
+            last = tr.update(k * DT, k as u64, &[ghost(k), drone_at(k - 40)]);
+        }
+        let p = tr.primary().unwrap();
+        assert_ne!(p.id, ghost_id, "the ghost kept the primary");
+        let obs = last.expect("the drone is reported");
+        assert!((obs.v - 300.0).abs() < 1.0, "{obs:?}");
+        assert_eq!(tr.stats().primaries, 2);
+    }
+
+    #[test]
     fn gate_rejects_a_jump_and_area_rule_rejects_a_misfit() {
         let s = TrackingSettings::default();
         let mut tr = Tracker::new(&s);
