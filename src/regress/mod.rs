@@ -406,6 +406,8 @@ fn geometric_inliers(data: TrainData) -> Option<Vec<usize>> {
 
 /// Folds of the cross-fitted σ calibration of `best`.
 const SIGMA_FOLDS: usize = 5;
+/// At most this many training rows per σ fold refit.
+const SIGMA_FIT_ROWS: usize = 20_000;
 
 fn best_sigma_cross_fitted(
     chosen: &best::BestModel,
@@ -420,7 +422,11 @@ fn best_sigma_cross_fitted(
         if s.train.len() < 20 || s.validation.is_empty() {
             continue;
         }
-        let part = data.pick(&s.train);
+        // The residual distribution, not the last centimetre of fit, is what σ needs: on
+        // big sets each fold's refit sees an evenly spread subset of its training rows.
+        let stride = s.train.len().div_ceil(SIGMA_FIT_ROWS).max(1);
+        let train: Vec<usize> = s.train.iter().step_by(stride).copied().collect();
+        let part = data.pick(&train);
         // A fold whose remaining flight cannot calibrate the camera (e.g. too flat once a
         // fifth of it is gone) gives no residuals; the others still do.
         let model = match chosen.refit(&reg.best, &chosen.features, part.view()) {
