@@ -91,24 +91,7 @@ impl Settings {
 
     /// Parse and validate TOML text; `origin` names the file in error messages.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Settings> {
-        let de = toml::Deserializer::new(text);
-        let settings: Settings = serde_path_to_error::deserialize(de).map_err(|e| {
-            let key = e.path().to_string();
-            let inner = e.into_inner();
-            let line = inner
-                .span()
-                .map(|s| format!(" (line {})", line_of(text, s.start)))
-                .unwrap_or_default();
-            Error::Config {
-                path: origin.to_string(),
-                key: if key == "." {
-                    "<top level>".into()
-                } else {
-                    key
-                },
-                msg: format!("{}{}", inner.message().trim(), line),
-            }
-        })?;
+        let settings: Settings = parse_toml(text, origin)?;
         settings.validate(origin)?;
         Ok(settings)
     }
@@ -128,6 +111,28 @@ impl Settings {
         self.vision.validate(&c, &self.camera)?;
         self.tracking.validate(&c)
     }
+}
+
+/// Deserialize TOML `text` into `T`; an error names `origin`, the key path and the line.
+pub fn parse_toml<T: serde::de::DeserializeOwned>(text: &str, origin: &str) -> Result<T> {
+    let de = toml::Deserializer::new(text);
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let key = e.path().to_string();
+        let inner = e.into_inner();
+        let line = inner
+            .span()
+            .map(|s| format!(" (line {})", line_of(text, s.start)))
+            .unwrap_or_default();
+        Error::Config {
+            path: origin.to_string(),
+            key: if key == "." {
+                "<top level>".into()
+            } else {
+                key
+            },
+            msg: format!("{}{}", inner.message().trim(), line),
+        }
+    })
 }
 
 fn line_of(text: &str, byte: usize) -> usize {

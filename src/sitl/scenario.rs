@@ -167,29 +167,7 @@ impl Scenario {
 
     /// Parse and check TOML text; `origin` names the file in errors.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Scenario> {
-        let de = toml::Deserializer::new(text);
-        let s: Scenario = serde_path_to_error::deserialize(de).map_err(|e| {
-            let key = e.path().to_string();
-            let inner = e.into_inner();
-            let line = inner
-                .span()
-                .map(|s| {
-                    format!(
-                        " (line {})",
-                        text[..s.start.min(text.len())].matches('\n').count() + 1
-                    )
-                })
-                .unwrap_or_default();
-            Error::Config {
-                path: origin.to_string(),
-                key: if key == "." {
-                    "<top level>".into()
-                } else {
-                    key
-                },
-                msg: format!("{}{line}", inner.message().trim()),
-            }
-        })?;
+        let s: Scenario = crate::config::parse_toml(text, origin)?;
         s.validate(&Check::new(origin))?;
         Ok(s)
     }
