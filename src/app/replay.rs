@@ -10,7 +10,7 @@ use std::sync::{Arc, Mutex};
 
 use serde::Serialize;
 
-use crate::app::run::estimator_for;
+use crate::app::run::{estimator_for, site_point};
 use crate::app::sitl_run::{fly_bridge, FlightSetup};
 use crate::bridge::vision_thread::SourceFactory;
 use crate::cli::ReplayArgs;
@@ -19,7 +19,6 @@ use crate::config::Settings;
 use crate::error::{Error, Result};
 use crate::geo::autopilot::{EkfFrame, NedConvention};
 use crate::geo::Geodetic;
-use crate::link::GeoPoint;
 use crate::sitl::gnss::GnssOutage;
 use crate::sitl::log_camera::LogTimed;
 use crate::sitl::replay::{ReplayOptions, TlogReplay};
@@ -105,11 +104,7 @@ pub fn replay(job: &ReplayJob, settings: &Settings) -> Result<ReplayReport> {
         FlightSetup {
             begin_us: 0,
             tlog: job.record.clone(),
-            site: file.origin.map(|o| GeoPoint {
-                lat_deg: o.lat_deg,
-                lon_deg: o.lon_deg,
-                alt_msl_m: o.alt_m,
-            }),
+            site: site_point(&file),
         },
         move |clock, start_us| -> SourceFactory {
             Box::new(move || {

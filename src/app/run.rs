@@ -33,6 +33,34 @@ pub fn estimator_for(path: &Path, settings: &Settings) -> crate::Result<(Estimat
     Ok((est, file))
 }
 
+/// Open the MAVLink link at `url` and start the vehicle session on it (inside a runtime).
+pub fn connect(
+    url: LinkUrl,
+    settings: &Settings,
+    clock: SharedClock,
+    site: Option<GeoPoint>,
+) -> crate::Result<(MavLink, Session)> {
+    let link = MavLink::open(
+        LinkOptions::from_settings(url, &settings.link)?,
+        clock.clone(),
+    );
+    let session = Session::spawn(
+        link.clone(),
+        clock,
+        SessionConfig::from_settings(settings, site),
+    );
+    Ok((link, session))
+}
+
+/// The model's site origin as the link's origin-setting wants it (altitude AMSL).
+pub fn site_point(file: &ModelFile) -> Option<GeoPoint> {
+    file.origin.map(|o| GeoPoint {
+        lat_deg: o.lat_deg,
+        lon_deg: o.lon_deg,
+        alt_msl_m: o.alt_m,
+    })
+}
+
 /// The source factory for `--video` (paced at its frame rate × `speed`, restamped with the
 /// capture clock as a live camera would be) or a camera.
 pub fn source_factory(
@@ -111,25 +139,13 @@ pub fn run(args: &RunArgs, settings: &Settings) -> anyhow::Result<()> {
         .clone()
         .or_else(|| (!settings.bridge.camera.is_empty()).then(|| settings.bridge.camera.clone()));
     let factory = source_factory(args.video.clone(), camera, args.speed, clock.clone())?;
-    let site = file.origin.map(|o| GeoPoint {
-        lat_deg: o.lat_deg,
-        lon_deg: o.lon_deg,
-        alt_msl_m: o.alt_m,
-    });
+    let site = site_point(&file);
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .map_err(|e| Error::Runtime(format!("tokio runtime: {e}")))?;
     let report = rt.block_on(async {
-        let link = MavLink::open(
-            LinkOptions::from_settings(url, &settings.link)?,
-            clock.clone(),
-        );
-        let session = Session::spawn(
-            link.clone(),
-            clock.clone(),
-            SessionConfig::from_settings(settings, site),
-        );
+        let (link, session) = connect(url, settings, clock.clone(), site)?;
         eprintln!(
             "groundcam run: model {} ({}), link {url_text}; Ctrl-C stops",
             model_path.display(),

@@ -20,7 +20,7 @@ use serde::Serialize;
 
 use crate::app::plots::{write_plots, PlotData};
 use crate::app::progress::Step;
-use crate::app::run::estimator_for;
+use crate::app::run::{estimator_for, site_point};
 use crate::app::sitl_run::{fly_bridge, FlightSetup};
 use crate::bridge::run::BridgeReport;
 use crate::bridge::vision_thread::SourceFactory;
@@ -30,7 +30,6 @@ use crate::config::Settings;
 use crate::error::{Error, Result};
 use crate::features::FeatureWriter;
 use crate::geo::autopilot::{EkfFrame, NedConvention, SiteToEkf};
-use crate::link::GeoPoint;
 use crate::regress::metrics::{metrics, Metrics};
 use crate::regress::model_file::Validation;
 use crate::regress::settings::SplitKind;
@@ -308,11 +307,7 @@ fn fly_landing(
         FlightSetup {
             begin_us,
             tlog: Some(out_dir.join("landing.tlog")),
-            site: file.origin.map(|o| GeoPoint {
-                lat_deg: o.lat_deg,
-                lon_deg: o.lon_deg,
-                alt_msl_m: o.alt_m,
-            }),
+            site: site_point(&file),
         },
         move |clock, start_us| -> SourceFactory {
             Box::new(move || {

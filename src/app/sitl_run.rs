@@ -11,7 +11,7 @@ use crate::bridge::Estimator;
 use crate::clock::SharedClock;
 use crate::config::Settings;
 use crate::error::{Error, Result};
-use crate::link::{GeoPoint, LinkOptions, LinkUrl, MavLink, Session, SessionConfig};
+use crate::link::{GeoPoint, LinkUrl};
 use crate::sitl::peer::{PeerOptions, SitlPeer};
 use crate::sitl::vehicle::{ReceivedVision, SimVehicle};
 
@@ -63,15 +63,7 @@ pub fn fly_bridge<V: SimVehicle>(
             .ok_or_else(|| Error::Runtime("simulated vehicle has no socket address".into()))?
             .port();
         let url = LinkUrl::parse(&format!("udpout:127.0.0.1:{port}"))?;
-        let link = MavLink::open(
-            LinkOptions::from_settings(url, &settings.link)?,
-            clock.clone(),
-        );
-        let session = Session::spawn(
-            link.clone(),
-            clock.clone(),
-            SessionConfig::from_settings(settings, setup.site),
-        );
+        let (link, session) = crate::app::run::connect(url, settings, clock.clone(), setup.site)?;
         let bridge = run_bridge(
             settings,
             estimator,
