@@ -22,7 +22,7 @@ use crate::geo::Geodetic;
 use crate::sitl::gnss::GnssOutage;
 use crate::sitl::log_camera::LogTimed;
 use crate::sitl::replay::{ReplayOptions, TlogReplay};
-use crate::sitl::score::{score, CameraFrame, RunScore, ScoreInput};
+use crate::sitl::score::{score, RunScore, ScoreInput};
 use crate::vision::capture::{quiet_opencv_logging, FileOptions, FileSource};
 use crate::vision::FrameSource;
 
@@ -121,16 +121,7 @@ pub fn replay(job: &ReplayJob, settings: &Settings) -> Result<ReplayReport> {
         },
     )?;
     let vehicle = &flight.vehicle;
-    let frames: Vec<CameraFrame> = truth
-        .lock()
-        .unwrap()
-        .iter()
-        .map(|f| CameraFrame {
-            capture_us: f.t_us as u64,
-            t_s: f.t_s,
-            visible: f.visible,
-        })
-        .collect();
+    let frames = truth.lock().unwrap().clone();
     // Outages are given in log seconds; everything scored is on vehicle time.
     let outages: Vec<(f64, f64)> = job
         .outages

@@ -37,7 +37,7 @@ use crate::regress::RegressorKind;
 use crate::session::{SessionInfo, SessionPaths};
 use crate::sitl::autopilot::SimAutopilot;
 use crate::sitl::scenario::Scenario;
-use crate::sitl::score::{score, CameraFrame, RunScore, ScoreInput};
+use crate::sitl::score::{score, RunScore, ScoreInput};
 use crate::sitl::trajectory::Phase;
 use crate::sitl::vehicle::{run_offline, write_tlog};
 use crate::sitl::world::{FrameTruth, Timing, World, WorldSource};
@@ -154,22 +154,13 @@ pub fn simulate(
 
     // 3. Scores.
     let vehicle = &landing.vehicle;
-    let camera_frames: Vec<CameraFrame> = landing
-        .frames
-        .iter()
-        .map(|f| CameraFrame {
-            capture_us: f.t_us as u64,
-            t_s: f.t_s,
-            visible: f.visible,
-        })
-        .collect();
     let run = score(
         &ScoreInput {
             vision: &landing.vision,
             start_monotonic_us: landing.start_us,
             outages: &outages,
             recover_after_s: settings.gnss.recover_after_s,
-            frames: &camera_frames,
+            frames: &landing.frames,
         },
         |t, origin| Some(vehicle.truth_in_ekf(t, origin)),
     );

@@ -9,6 +9,7 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use super::vehicle::ReceivedVision;
+use super::world::FrameTruth;
 use crate::geo::Geodetic;
 use crate::regress::metrics::{metrics, percentile, Metrics};
 
@@ -44,18 +45,6 @@ pub struct RunScore {
     pub received: u64,
 }
 
-/// One camera frame, for coverage.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CameraFrame {
-    /// Capture stamp on the bridge's monotonic clock, µs (what VISION_POSITION_ESTIMATE.usec
-    /// carries for this frame).
-    pub capture_us: u64,
-    /// Vehicle seconds of the capture.
-    pub t_s: f64,
-    /// The drone was in the image.
-    pub visible: bool,
-}
-
 /// What to score.
 pub struct ScoreInput<'a> {
     /// Everything the vehicle received, in order.
@@ -66,8 +55,9 @@ pub struct ScoreInput<'a> {
     pub outages: &'a [(f64, f64)],
     /// The bridge's GNSS recovery hysteresis, seconds.
     pub recover_after_s: f64,
-    /// The frames the camera delivered.
-    pub frames: &'a [CameraFrame],
+    /// The frames the camera delivered: `t_us` the capture stamp on the bridge's monotonic
+    /// clock (what VISION_POSITION_ESTIMATE.usec carries), `t_s` vehicle seconds.
+    pub frames: &'a [FrameTruth],
 }
 
 fn in_windows(w: &[(f64, f64)], t: f64) -> Option<usize> {
@@ -114,14 +104,14 @@ pub fn score(
     });
     let mut sent: Vec<u64> = input.vision.iter().map(|v| v.usec).collect();
     sent.sort_unstable();
-    let outage_frames: Vec<&CameraFrame> = input
+    let outage_frames: Vec<&FrameTruth> = input
         .frames
         .iter()
         .filter(|f| f.visible && in_windows(input.outages, f.t_s).is_some())
         .collect();
     let covered = outage_frames
         .iter()
-        .filter(|f| sent.binary_search(&f.capture_us).is_ok())
+        .filter(|f| sent.binary_search(&(f.t_us as u64)).is_ok())
         .count();
     let in_outage: Vec<f64> = input
         .vision
@@ -173,9 +163,9 @@ mod tests {
     fn scores_what_arrived_against_the_truth_at_capture_time() {
         let start = 1_000_000_000u64;
         // Outage 10–20 s; frames every 40 ms from 9 to 20 s, all visible.
-        let frames: Vec<CameraFrame> = (225..500)
-            .map(|k| CameraFrame {
-                capture_us: start + k * 40_000,
+        let frames: Vec<FrameTruth> = (225..500)
+            .map(|k| FrameTruth {
+                t_us: (start + k * 40_000) as i64,
                 t_s: k as f64 * 0.04,
                 visible: true,
             })
@@ -185,7 +175,7 @@ mod tests {
         let mut v: Vec<ReceivedVision> = frames
             .iter()
             .filter(|f| f.t_s >= 10.2)
-            .map(|f| vision(f.capture_us - start + 3_000, f.capture_us, f.t_s + 0.5))
+            .map(|f| vision(f.t_us as u64 - start + 3_000, f.t_us as u64, f.t_s + 0.5))
             .collect();
         v.insert(0, vision(5_000_000, start + 4_990_000, 5.0));
         v.push(vision(21_000_000, start + 20_990_000, 21.0));
@@ -210,8 +200,8 @@ mod tests {
 
     #[test]
     fn nothing_received_scores_zero_coverage_and_no_first_estimate() {
-        let frames = [CameraFrame {
-            capture_us: 10,
+        let frames = [FrameTruth {
+            t_us: 10,
             t_s: 1.0,
             visible: true,
         }];
