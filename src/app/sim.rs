@@ -131,7 +131,7 @@ pub fn simulate(
     let session_dir = out_dir.join("collect");
     let (frames, tracked) = record_collection(&world, &collect, settings, &session_dir)?;
     let model_path = out_dir.join("model.json");
-    let input = crate::app::train::session_rows(&session_dir, settings)?;
+    let input = crate::app::train::session_input(&session_dir, None, None, settings)?;
     let model = crate::app::train::train_and_save(
         &input,
         RegressorKind::Best,

@@ -79,8 +79,8 @@ pub struct TrainInput {
     pub labelled_here: bool,
 }
 
-fn image_size(args: &TrainArgs, settings: &Settings) -> ImageSize {
-    args.image
+fn image_size(image: Option<(u32, u32)>, settings: &Settings) -> ImageSize {
+    image
         .map(|(width, height)| ImageSize { width, height })
         .unwrap_or(ImageSize {
             width: settings.camera.width,
@@ -88,16 +88,21 @@ fn image_size(args: &TrainArgs, settings: &Settings) -> ImageSize {
         })
 }
 
-/// Frames and telemetry of a `collect` session, labelled on the session clock.
-fn session_input(dir: &Path, args: &TrainArgs, settings: &Settings) -> crate::Result<TrainInput> {
+/// Frames and telemetry of a `collect` session in `dir`, labelled on the session clock from
+/// the autopilot `system` (default: the first heard); `image` overrides the session's size.
+pub fn session_input(
+    dir: &Path,
+    system: Option<u8>,
+    image: Option<(u32, u32)>,
+    settings: &Settings,
+) -> crate::Result<TrainInput> {
     let paths = SessionPaths::new(dir);
     let info = match paths.info().exists() {
         true => Some(SessionInfo::load(&paths.info())?),
         false => None,
     };
     let frames = read_features(&paths.features(), false)?;
-    let (labels, report) =
-        labels_from_tlog(&paths.telemetry(), &settings.labels, args.system, None)?;
+    let (labels, report) = labels_from_tlog(&paths.telemetry(), &settings.labels, system, None)?;
     let (table, stats) = label_features(&frames, &labels.track, 0.0);
     if table.rows.is_empty() {
         return Err(crate::Error::bad_input(
@@ -108,12 +113,12 @@ fn session_input(dir: &Path, args: &TrainArgs, settings: &Settings) -> crate::Re
             ),
         ));
     }
-    let image = match (&info, args.image) {
+    let image = match (&info, image) {
         (Some(i), None) => ImageSize {
             width: i.width,
             height: i.height,
         },
-        _ => image_size(args, settings),
+        _ => image_size(image, settings),
     };
     Ok(TrainInput {
         table,
@@ -134,7 +139,7 @@ fn session_input(dir: &Path, args: &TrainArgs, settings: &Settings) -> crate::Re
 
 fn load_input(args: &TrainArgs, settings: &Settings) -> crate::Result<TrainInput> {
     if let Some(dir) = &args.session {
-        return session_input(dir, args, settings);
+        return session_input(dir, args.system, args.image, settings);
     }
     if args.video.is_some() {
         return crate::app::train_video::video_input(args, settings);
@@ -156,7 +161,7 @@ fn load_input(args: &TrainArgs, settings: &Settings) -> crate::Result<TrainInput
         origin: args
             .origin
             .map(|[lat, lon, alt]| GeoOrigin::new(lat, lon, alt)),
-        image: image_size(args, settings),
+        image: image_size(args.image, settings),
         labelled_here: false,
     })
 }
@@ -181,27 +186,6 @@ pub fn run(args: &TrainArgs, settings: &Settings) -> anyhow::Result<()> {
         &mut std::io::stdout(),
     )?;
     Ok(())
-}
-
-/// Load the labelled rows of a `train --session DIR`.
-pub fn session_rows(dir: &Path, settings: &Settings) -> crate::Result<TrainInput> {
-    let args = TrainArgs {
-        features: None,
-        session: Some(dir.to_path_buf()),
-        video: None,
-        tlog: None,
-        video_start: None,
-        time_offset: None,
-        align: None,
-        align_window: 30.0,
-        system: None,
-        origin: None,
-        out: dir.join("model.json"),
-        regressor: RegressorKind::Best,
-        split: None,
-        image: None,
-    };
-    session_input(dir, &args, settings)
 }
 
 /// Validate `regressor` on both splits (`primary` first), fit it on every row and save it

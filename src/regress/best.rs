@@ -370,14 +370,8 @@ impl BestModel {
     }
 
     /// Refit on `data` with the same structure (residual correction on or off) as `self`.
-    pub fn refit(
-        &self,
-        s: &BestSettings,
-        features: &[FeatureName],
-        data: TrainData,
-    ) -> Result<Self> {
-        // The cue set chosen on held-out time carries over.
-        let _ = features;
+    /// The cue set chosen on held-out time carries over.
+    pub fn refit(&self, s: &BestSettings, data: TrainData) -> Result<Self> {
         let mut model = Self::fit_geometry(s, &self.features, data)?;
         if self.residual.is_some() {
             model.fit_residual(s, data);

@@ -298,7 +298,6 @@ pub fn fit(
     } else {
         data
     };
-    let _ = data.obs.len();
     // Hold out contiguous stretches of time (with guards) for σ and the model's own choices:
     // neighbouring 25 Hz frames would make both look better than they are on new minutes.
     let every = (1.0 / training.calibration_fraction).round().max(2.0) as usize;
@@ -338,7 +337,7 @@ pub fn fit(
     };
     let point = match first {
         // The residual correction decision made on the held-out part carries over.
-        PointModel::Best(ref b) => PointModel::Best(Box::new(b.refit(&reg.best, &features, data)?)),
+        PointModel::Best(ref b) => PointModel::Best(Box::new(b.refit(&reg.best, data)?)),
         _ => fit_point(kind, &features, reg, training.seed, data, None)?,
     };
     debug_assert_eq!(point.kind(), kind);
@@ -429,7 +428,7 @@ fn best_sigma_cross_fitted(
         let part = data.pick(&train);
         // A fold whose remaining flight cannot calibrate the camera (e.g. too flat once a
         // fifth of it is gone) gives no residuals; the others still do.
-        let model = match chosen.refit(&reg.best, &chosen.features, part.view()) {
+        let model = match chosen.refit(&reg.best, part.view()) {
             Ok(m) => m,
             Err(e) => {
                 tracing::debug!("σ fold {f} skipped: {e}");
