@@ -14,9 +14,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use opencv::core::Size;
 use opencv::prelude::*;
-use opencv::videoio::{VideoWriter, CAP_FFMPEG};
 
 use crate::app::run::source_factory;
 use crate::bridge::vision_thread::{self, FrameTapFactory, VisionEvent};
@@ -44,20 +42,12 @@ struct Counts {
 fn video_tap(path: &Path) -> FrameTapFactory {
     let path = path.to_path_buf();
     Box::new(move |info| {
-        let fourcc =
-            VideoWriter::fourcc('M', 'J', 'P', 'G').map_err(|e| Error::Runtime(e.to_string()))?;
-        let mut writer = VideoWriter::new_with_backend(
-            path.to_string_lossy().as_ref(),
-            CAP_FFMPEG,
-            fourcc,
+        let mut writer = crate::sim::video::mjpg_writer(
+            &path,
             info.fps.unwrap_or(25.0),
-            Size::new(info.width as i32, info.height as i32),
-            false,
-        )
-        .map_err(|e| Error::bad_input(&path, format!("cannot create MJPG video: {e}")))?;
-        if !writer.is_opened().unwrap_or(false) {
-            return Err(Error::bad_input(&path, "cannot create MJPG video"));
-        }
+            info.width,
+            info.height,
+        )?;
         Ok(Box::new(move |frame: &crate::vision::Frame| {
             writer
                 .write(&frame.image)

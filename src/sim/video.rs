@@ -20,23 +20,7 @@ pub fn write_mjpg(
     frames: Option<u64>,
 ) -> Result<Vec<RenderTruth>> {
     let (w, h) = (flight.spec.width, flight.spec.height);
-    let fourcc =
-        VideoWriter::fourcc('M', 'J', 'P', 'G').map_err(|e| Error::Runtime(e.to_string()))?;
-    let mut writer = VideoWriter::new_with_backend(
-        path.to_string_lossy().as_ref(),
-        CAP_FFMPEG,
-        fourcc,
-        flight.plan.fps,
-        Size::new(w as i32, h as i32),
-        false,
-    )
-    .map_err(|e| Error::bad_input(path, format!("cannot create MJPG video: {e}")))?;
-    if !writer.is_opened().unwrap_or(false) {
-        return Err(Error::bad_input(
-            path,
-            "cannot create MJPG video (OpenCV/FFmpeg refused)",
-        ));
-    }
+    let mut writer = mjpg_writer(path, flight.plan.fps, w, h)?;
     let mut renderer = flight.renderer();
     let mut buf = vec![0u8; w as usize * h as usize];
     let n = frames
@@ -102,17 +86,11 @@ pub fn write_truth_csv(path: &Path, fps: f64, truths: &[RenderTruth]) -> Result<
     out.flush().map_err(io)
 }
 
-/// Write every frame of `source` into an MJPG .avi at `path` at `fps`; returns the number of
-/// frames written. Grey frames of the source's size.
-pub fn write_source_mjpg(
-    source: &mut dyn crate::vision::FrameSource,
-    path: &Path,
-    fps: f64,
-) -> Result<u64> {
-    let (w, h) = (source.info().width, source.info().height);
+/// A grey MJPG writer at `path` (`w`×`h` px, `fps`) through OpenCV's FFmpeg backend.
+pub fn mjpg_writer(path: &Path, fps: f64, w: u32, h: u32) -> Result<VideoWriter> {
     let fourcc =
         VideoWriter::fourcc('M', 'J', 'P', 'G').map_err(|e| Error::Runtime(e.to_string()))?;
-    let mut writer = VideoWriter::new_with_backend(
+    let writer = VideoWriter::new_with_backend(
         path.to_string_lossy().as_ref(),
         CAP_FFMPEG,
         fourcc,
@@ -127,6 +105,18 @@ pub fn write_source_mjpg(
             "cannot create MJPG video (OpenCV/FFmpeg refused)",
         ));
     }
+    Ok(writer)
+}
+
+/// Write every frame of `source` into an MJPG .avi at `path` at `fps`; returns the number of
+/// frames written. Grey frames of the source's size.
+pub fn write_source_mjpg(
+    source: &mut dyn crate::vision::FrameSource,
+    path: &Path,
+    fps: f64,
+) -> Result<u64> {
+    let (w, h) = (source.info().width, source.info().height);
+    let mut writer = mjpg_writer(path, fps, w, h)?;
     let mut n = 0u64;
     while let Some(frame) = source.next_frame().map_err(Error::from)? {
         writer
