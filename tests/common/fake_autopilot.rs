@@ -397,13 +397,22 @@ async fn serve(
                 Control::Garbage(bytes) => {
                     let r = match conn {
                         Conn::Udp { socket, peer } => {
-                            let mut r = Ok(());
-                            if let Some(p) = peer {
-                                for chunk in bytes.chunks(1000) {
-                                    r = socket.send_to(chunk, *p).await.map(|_| ());
-                                }
+                            // Paced (1 kB per ms) on its own task: a burst of a thousand
+                            // datagrams overflows the receiver's socket buffer on a loaded
+                            // machine and the kernel drops them, while the telemetry streams
+                            // must keep flowing during the noise.
+                            if let Some(p) = *peer {
+                                let socket = socket.clone();
+                                tokio::spawn(async move {
+                                    for chunk in bytes.chunks(1000) {
+                                        if socket.send_to(chunk, p).await.is_err() {
+                                            return;
+                                        }
+                                        tokio::time::sleep(Duration::from_millis(1)).await;
+                                    }
+                                });
                             }
-                            r
+                            Ok(())
                         }
                         Conn::Stream { writer, .. } => writer.write_all(&bytes).await,
                     };
