@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use nalgebra::Vector3;
 
 use crate::error::{Error, Result};
-use crate::regress::Observation;
+use crate::regress::{Attitude, Observation};
 
 /// One features-CSV row.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -52,6 +52,7 @@ impl FeatureRow {
                 area: o.area,
                 w: Some(o.w as f64),
                 h: Some(o.h as f64),
+                att: None,
             },
             track: Some(o.track),
             ned: None,
@@ -129,6 +130,13 @@ pub fn read_features(path: &Path, require_labels: bool) -> Result<FeatureTable> 
         ));
     }
     let (cw, ch, ctrack) = (col("w"), col("h"), col("track"));
+    let att_cols = [col("roll"), col("pitch"), col("yaw")];
+    if att_cols.iter().any(Option::is_some) && !att_cols.iter().all(Option::is_some) {
+        return Err(Error::bad_input(
+            path,
+            "attitude columns must come together: roll, pitch, yaw (radians)",
+        ));
+    }
     let idx: Vec<usize> = REQUIRED.iter().map(|n| col(n).unwrap()).collect();
 
     let mut rows = Vec::new();
@@ -185,6 +193,21 @@ pub fn read_features(path: &Path, require_labels: bool) -> Result<FeatureTable> 
                 area,
                 w: opt(cw, "w")?,
                 h: opt(ch, "h")?,
+                att: match att_cols {
+                    [Some(r), Some(p), Some(y)] => {
+                        match (
+                            opt(Some(r), "roll")?,
+                            opt(Some(p), "pitch")?,
+                            opt(Some(y), "yaw")?,
+                        ) {
+                            (Some(roll), Some(pitch), Some(yaw)) => {
+                                Some(Attitude { roll, pitch, yaw })
+                            }
+                            _ => None,
+                        }
+                    }
+                    _ => None,
+                },
             },
             track: opt(ctrack, "track")?.map(|x| x as u64),
             ned,
@@ -235,6 +258,7 @@ pub struct FeatureWriter {
     out: BufWriter<File>,
     with_bbox: bool,
     with_labels: bool,
+    with_attitude: bool,
     pending: usize,
     flush_every: usize,
     rows: u64,
@@ -243,12 +267,24 @@ pub struct FeatureWriter {
 impl FeatureWriter {
     /// Create (truncate) `path` and write the header.
     pub fn create(path: &Path, with_bbox: bool, with_labels: bool) -> Result<FeatureWriter> {
+        Self::create_with(path, with_bbox, with_labels, false)
+    }
+
+    /// As [`FeatureWriter::create`], with `roll,pitch,yaw` columns (radians; empty where a
+    /// row has no attitude) when `with_attitude`.
+    pub fn create_with(
+        path: &Path,
+        with_bbox: bool,
+        with_labels: bool,
+        with_attitude: bool,
+    ) -> Result<FeatureWriter> {
         let file = File::create(path).map_err(|e| Error::io(path, "create", e))?;
         let mut w = FeatureWriter {
             path: path.to_path_buf(),
             out: BufWriter::new(file),
             with_bbox,
             with_labels,
+            with_attitude,
             pending: 0,
             flush_every: 256,
             rows: 0,
@@ -260,6 +296,9 @@ impl FeatureWriter {
         header.push_str(",track");
         if with_labels {
             header.push_str(",n,e,d");
+        }
+        if with_attitude {
+            header.push_str(",roll,pitch,yaw");
         }
         header.push('\n');
         w.out
@@ -286,6 +325,12 @@ impl FeatureWriter {
         if self.with_labels {
             let p = row.ned.unwrap_or_else(|| Vector3::repeat(f64::NAN));
             s.push_str(&format!(",{},{},{}", p.x, p.y, p.z));
+        }
+        if self.with_attitude {
+            match o.att {
+                Some(a) => s.push_str(&format!(",{},{},{}", a.roll, a.pitch, a.yaw)),
+                None => s.push_str(",,,"),
+            }
         }
         s.push('\n');
         self.out
@@ -326,7 +371,8 @@ impl Drop for FeatureWriter {
 
 /// Write a whole table.
 pub fn write_features(path: &Path, table: &FeatureTable) -> Result<()> {
-    let mut w = FeatureWriter::create(path, table.has_bbox, table.labelled)?;
+    let with_attitude = table.rows.iter().any(|r| r.obs.att.is_some());
+    let mut w = FeatureWriter::create_with(path, table.has_bbox, table.labelled, with_attitude)?;
     for r in &table.rows {
         w.write(r)?;
     }
@@ -356,6 +402,7 @@ mod tests {
                     area: 51.7,
                     w: Some(8.0),
                     h: Some(7.0),
+                    att: None,
                 },
                 track: Some(3),
                 ned: Some(Vector3::new(1.0 / 3.0, -2.5, -12.0)),
@@ -369,6 +416,44 @@ mod tests {
         let back = read_features(&p, true).unwrap();
         assert_eq!(back.rows, table.rows);
         assert!(back.has_bbox && back.labelled);
+    }
+
+    #[test]
+    fn attitude_columns_round_trip_and_rows_without_one_stay_without() {
+        let row = |t: f64, att: Option<Attitude>| FeatureRow {
+            t,
+            frame: (t * 25.0) as u64,
+            obs: Observation {
+                u: 10.0,
+                v: 20.0,
+                area: 30.0,
+                w: Some(5.0),
+                h: Some(4.0),
+                att,
+            },
+            track: Some(1),
+            ned: Some(Vector3::new(1.0, 2.0, -3.0)),
+        };
+        let att = Attitude {
+            roll: 0.01,
+            pitch: -0.2 / 3.0,
+            yaw: -3.1,
+        };
+        let table = FeatureTable {
+            rows: vec![row(0.0, Some(att)), row(0.04, None)],
+            has_bbox: true,
+            labelled: true,
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.csv");
+        write_features(&p, &table).unwrap();
+        let text = std::fs::read_to_string(&p).unwrap();
+        assert!(text.starts_with("t,frame,u,v,area,w,h,track,n,e,d,roll,pitch,yaw\n"));
+        assert_eq!(read_features(&p, true).unwrap().rows, table.rows);
+
+        let (_d, p) = write("t,frame,u,v,area,roll,yaw\n0,0,1,2,3,0,0\n");
+        let e = read_features(&p, false).unwrap_err().to_string();
+        assert!(e.contains("roll, pitch, yaw"), "{e}");
     }
 
     #[test]

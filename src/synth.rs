@@ -13,7 +13,7 @@ use rand_distr::{Distribution, Normal};
 
 use crate::camera::{Footprint, PinholeCamera};
 use crate::features::{FeatureRow, FeatureTable};
-use crate::regress::Observation;
+use crate::regress::{Attitude, Observation};
 
 /// Measurement noise applied to the exact projections.
 #[derive(
@@ -68,6 +68,9 @@ pub struct SynthSpec {
     pub rate_hz: f64,
     /// Also record the blob's bounding box (w, h), which the paper's protocol does not use.
     pub bbox: bool,
+    /// Also record the drone's attitude with each sample (level, at the `Quad`'s yaw), as
+    /// the vehicle's ATTITUDE stream gives it to a real bridge.
+    pub attitude: bool,
 }
 
 /// The paper's box.
@@ -96,6 +99,7 @@ impl SynthSpec {
             sample_bounds: None,
             rate_hz: 25.0,
             bbox: false,
+            attitude: false,
         }
     }
 }
@@ -134,6 +138,7 @@ pub fn synthesise(spec: &SynthSpec) -> (FeatureTable, PinholeCamera) {
             rng.gen_range(lo.y..=hi.y),
             rng.gen_range(lo.z..=hi.z),
         );
+        let mut yaw = 0.0;
         let fp = match spec.shape {
             DroneShape::Sphere => cam.sphere_footprint(&p, DRONE_RADIUS_M),
             DroneShape::Flat => {
@@ -142,7 +147,7 @@ pub fn synthesise(spec: &SynthSpec) -> (FeatureTable, PinholeCamera) {
                 cam.ellipsoid_footprint(&p, &m)
             }
             DroneShape::Quad => {
-                let yaw = rng.gen_range(0.0..std::f64::consts::TAU);
+                yaw = rng.gen_range(-std::f64::consts::PI..std::f64::consts::PI);
                 let rot = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw);
                 let [a, b, c] = QUAD_SEMI_AXES_M;
                 let m = rot.matrix()
@@ -166,6 +171,11 @@ pub fn synthesise(spec: &SynthSpec) -> (FeatureTable, PinholeCamera) {
                 area: fp.area,
                 w: spec.bbox.then_some(fp.width),
                 h: spec.bbox.then_some(fp.height),
+                att: spec.attitude.then_some(Attitude {
+                    roll: 0.0,
+                    pitch: 0.0,
+                    yaw,
+                }),
             },
             track: None,
             ned: Some(p),

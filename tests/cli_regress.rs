@@ -67,7 +67,7 @@ fn synth_train_eval_round_trip() {
     );
     let file: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&model).unwrap()).unwrap();
-    assert_eq!(file["format_version"], 1);
+    assert_eq!(file["format_version"], 2);
     assert_eq!(file["regressor"], "best");
     assert_eq!(file["features"], serde_json::json!(["u", "v", "area"]));
     assert_eq!(file["image"]["width"], 1440);
@@ -189,7 +189,7 @@ fn bad_models_outputs_and_configs_exit_2_with_one_line() {
     let v2 = dir.path().join("v2.json");
     std::fs::write(
         &v2,
-        text.replacen("\"format_version\":1", "\"format_version\":7", 1),
+        text.replacen("\"format_version\":2", "\"format_version\":7", 1),
     )
     .unwrap();
     fails_with(

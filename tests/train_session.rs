@@ -46,6 +46,7 @@ fn write_session(dir: &std::path::Path, seconds: f64, fix_drop: (f64, f64)) {
                 area: fp.area.round(),
                 w: None,
                 h: None,
+                att: None,
             },
             track: Some(1),
             ned: None,

@@ -165,6 +165,7 @@ mod tests {
             area: fp.area,
             w: None,
             h: None,
+            att: None,
         };
         let out = est.process(0, 1, &obs, None);
         assert!(out.ekf.is_none());
@@ -194,6 +195,7 @@ mod tests {
             area: fp.area,
             w: None,
             h: None,
+            att: None,
         };
         let out = est.process(80_000, 2, &obs2, Some(ekf_origin));
         assert!((out.site_ned - far).norm() < 1.0 && !out.rejected);

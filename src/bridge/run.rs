@@ -23,8 +23,14 @@ use crate::config::Settings;
 use crate::error::{Error, Result};
 use crate::link::vision_sender::SenderCounters;
 use crate::link::{AutopilotLink, GnssState, LinkStats, PositionSample, Session, VisionSender};
-use crate::regress::Observation;
+use crate::regress::{Attitude, Observation};
 use crate::vision::SourceStats;
+
+/// Oldest ATTITUDE (receipt time vs the frame's capture time, µs) the regressor is given. At
+/// the usual 10–50 Hz the latest sample is at most tens of ms old; one older than this means
+/// the stream has stopped, and a stale heading would put the silhouette's size factor on the
+/// wrong view — without attitude the model falls back to its NED-view range cues.
+const ATTITUDE_MAX_AGE_US: i64 = 500_000;
 
 /// Options of one bridge run.
 pub struct BridgeOptions {
@@ -138,6 +144,14 @@ pub async fn run_bridge<L: AutopilotLink>(
                             area: o.area,
                             w: Some(o.w as f64),
                             h: Some(o.h as f64),
+                            att: view
+                                .attitude
+                                .filter(|a| (a.t_us as i64 - o.t_us).abs() <= ATTITUDE_MAX_AGE_US)
+                                .map(|a| Attitude {
+                                    roll: a.roll as f64,
+                                    pitch: a.pitch as f64,
+                                    yaw: a.yaw as f64,
+                                }),
                         };
                         let est = estimator.process(o.t_us, o.track, &observation, view.origin);
                         let Some((ned, sigma)) = est.ekf else { continue };

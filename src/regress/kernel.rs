@@ -186,6 +186,7 @@ mod tests {
                 area: rng.gen_range(10.0..20.0),
                 w: None,
                 h: None,
+                att: None,
             })
             .collect();
         let f = |o: &Observation| Vector3::new((o.u / 30.0).sin(), o.v / 50.0, o.area / 10.0);

@@ -73,6 +73,26 @@ pub struct Observation {
     pub w: Option<f64>,
     /// Bounding-box height, px.
     pub h: Option<f64>,
+    /// The vehicle's attitude at the frame's capture time (from its ATTITUDE stream), when
+    /// known: what turns a quadcopter's yaw-dependent silhouette into a usable range cue.
+    #[serde(default)]
+    pub att: Option<Attitude>,
+}
+
+/// A vehicle attitude: ZYX Euler angles body (FRD) → local NED, radians, as MAVLink's ATTITUDE
+/// reports them (yaw 0 = north, positive towards east).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Attitude {
+    pub roll: f64,
+    pub pitch: f64,
+    pub yaw: f64,
+}
+
+impl Attitude {
+    /// Rotation body → NED.
+    pub fn rotation(&self) -> nalgebra::Rotation3<f64> {
+        nalgebra::Rotation3::from_euler_angles(self.roll, self.pitch, self.yaw)
+    }
 }
 
 /// A measurement a model can use, in the order the model file lists them.

@@ -185,6 +185,7 @@ mod tests {
                 area: rng.gen_range(20.0..400.0),
                 w: None,
                 h: None,
+                att: None,
             };
             labels.push(Vector3::new(
                 0.1 * o.u - 0.05 * o.v + 3.0 + rng.gen_range(-0.2..0.2),
@@ -205,6 +206,7 @@ mod tests {
             area: 100.0,
             w: None,
             h: None,
+            att: None,
         };
         let p = m.predict(&probe);
         assert!((p.x - (50.0 - 20.0 + 3.0)).abs() < 0.2, "{p}");

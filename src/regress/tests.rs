@@ -122,6 +122,54 @@ fn best_learns_a_view_dependent_shape_from_another_camera() {
 }
 
 #[test]
+fn best_uses_the_vehicle_attitude_to_read_range_from_a_yawing_quad() {
+    // A quad-like ellipsoid at a random yaw per frame: without its heading the area and box
+    // say little about range; with the yaw its ATTITUDE would give, the body-view size factor
+    // is learnable (measured MAD 0.68/0.68/0.16 m with it, 1.35/1.35/0.30 m without). The
+    // same model must still serve frames whose attitude is missing.
+    let spec = SynthSpec {
+        shape: DroneShape::Quad,
+        bbox: true,
+        attitude: true,
+        ..SynthSpec::paper(4000, 21, Noise::Pixel)
+    };
+    let (with, m_with) = train_and_score(RegressorKind::Best, &spec, 2000);
+    let plain = SynthSpec {
+        attitude: false,
+        ..spec.clone()
+    };
+    let (_, m_plain) = train_and_score(RegressorKind::Best, &plain, 2000);
+    let PointModel::Best(b) = &with.point else {
+        panic!("best")
+    };
+    let set = b.attitude_cues.as_ref().expect("attitude cue set fitted");
+    assert!(set.cues.iter().any(|c| c.uses_attitude()), "{set:?}");
+    for k in 0..3 {
+        assert!(
+            mad(&m_with)[k] * 1.6 < mad(&m_plain)[k],
+            "with attitude {:?} vs without {:?}",
+            mad(&m_with),
+            mad(&m_plain)
+        );
+    }
+    // Frames without attitude fall back to the NED-view cues: as good as the plain model.
+    let (test, _) = synthesise(&SynthSpec {
+        n: 2000,
+        seed: spec.seed + 100,
+        ..plain
+    });
+    let fallback = score(&with, &test.observations(), &test.labels());
+    for k in 0..3 {
+        assert!(
+            mad(&fallback)[k] < 1.2 * mad(&m_plain)[k],
+            "fallback {:?} vs plain {:?}",
+            mad(&fallback),
+            mad(&m_plain)
+        );
+    }
+}
+
+#[test]
 fn sigma_is_calibrated_on_held_out_rows() {
     for kind in [RegressorKind::Best, RegressorKind::Lsboost] {
         let (_, m) = train_and_score(kind, &SynthSpec::paper(6000, 8, Noise::Realistic), 6000);
@@ -147,6 +195,7 @@ fn best_sigma_grows_with_range() {
         area: 300.0,
         w: None,
         h: None,
+        att: None,
     });
     let far = model.predict(&Observation {
         u: 700.0,
@@ -154,6 +203,7 @@ fn best_sigma_grows_with_range() {
         area: 40.0,
         w: None,
         h: None,
+        att: None,
     });
     assert!(
         far.sigma.norm() > 2.0 * near.sigma.norm(),
@@ -219,6 +269,7 @@ fn too_few_rows_are_an_error_and_planar_flights_need_the_image_size() {
         area: fp.area,
         w: None,
         h: None,
+        att: None,
     });
     assert!((est.ned - off_plane).norm() < 0.5, "{}", est.ned);
     // With pixel noise too: the flat training volume must not pin estimates to its height.
@@ -247,6 +298,7 @@ fn too_few_rows_are_an_error_and_planar_flights_need_the_image_size() {
         area: fp.area.round(),
         w: None,
         h: None,
+        att: None,
     });
     assert!((est.ned - off_plane).norm() < 2.0, "{}", est.ned);
 }
@@ -281,16 +333,17 @@ fn model_files_round_trip_and_refuse_other_versions() {
         area: 80.0,
         w: None,
         h: None,
+        att: None,
     };
     assert_eq!(back.model.predict(&probe), file.model.predict(&probe));
 
     let text = std::fs::read_to_string(&p).unwrap();
-    let other = text.replacen("\"format_version\":1", "\"format_version\":2", 1);
+    let other = text.replacen("\"format_version\":2", "\"format_version\":3", 1);
     let e = ModelFile::from_json(&other, Path::new("m.json"))
         .unwrap_err()
         .to_string();
     assert!(
-        e.contains("m.json: field `format_version`: 2 is not supported"),
+        e.contains("m.json: field `format_version`: 3 is not supported"),
         "{e}"
     );
     let other = text.replacen("\"features\":[\"u\"", "\"features\":[\"speed\"", 1);

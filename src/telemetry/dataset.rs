@@ -1,14 +1,18 @@
 //! Labelled datasets: tracked frames (features CSV rows) + labels from telemetry.
 
 use crate::features::{FeatureRow, FeatureTable};
+use crate::regress::Observation;
+use crate::telemetry::attitude::AttitudeTrack;
 use crate::telemetry::labels::{FrameLabelStats, LabelTrack};
 
 /// Label every row of `features` whose capture time `t` (s) plus `offset_s` (log time −
 /// feature time) falls where `track` has a label; rows without a label are left out and
-/// counted. Existing labels in `features` are replaced.
+/// counted. Existing labels in `features` are replaced. With an `attitude` track, each row
+/// also gets the vehicle's attitude at that time (none where the track has no sample).
 pub fn label_features(
     features: &FeatureTable,
     track: &LabelTrack,
+    attitude: Option<&AttitudeTrack>,
     offset_s: f64,
 ) -> (FeatureTable, FrameLabelStats) {
     let times: Vec<i64> = features
@@ -21,9 +25,14 @@ pub fn label_features(
         .rows
         .iter()
         .zip(labels)
-        .filter_map(|(r, l)| {
+        .zip(&times)
+        .filter_map(|((r, l), &t_us)| {
             l.map(|ned| FeatureRow {
                 ned: Some(ned),
+                obs: Observation {
+                    att: attitude.and_then(|a| a.at(t_us)),
+                    ..r.obs
+                },
                 ..*r
             })
         })
@@ -42,7 +51,6 @@ pub fn label_features(
 mod tests {
     use super::*;
     use crate::geo::GeoOrigin;
-    use crate::regress::Observation;
     use crate::telemetry::labels::Label;
     use nalgebra::Vector3;
 
@@ -67,6 +75,7 @@ mod tests {
                 area: 3.0,
                 w: None,
                 h: None,
+                att: None,
             },
             track: Some(1),
             ned: None,
@@ -76,7 +85,7 @@ mod tests {
             has_bbox: false,
             labelled: false,
         };
-        let (out, stats) = label_features(&table, &track, 1000.0);
+        let (out, stats) = label_features(&table, &track, None, 1000.0);
         assert_eq!((stats.frames, stats.labelled, stats.unlabelled), (3, 2, 1));
         assert!((out.rows[0].ned.unwrap().x - 0.5).abs() < 1e-9);
         assert!((out.rows[1].ned.unwrap().x - 5.0).abs() < 1e-9);

@@ -4,6 +4,7 @@
 //! time). Positions are site NED in metres (see [`crate::geo`]).
 
 pub mod align;
+pub mod attitude;
 pub mod dataset;
 pub mod labels;
 pub mod timebase;

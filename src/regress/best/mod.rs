@@ -2,14 +2,11 @@
 //!
 //! 1. Self-calibrate the camera from the labelled pairs ([`super::geometric`]): every pixel
 //!    then has a viewing ray, known far better than the range along it.
-//! 2. Range cues: blob area, and bounding-box width and height when present. For a sphere of
-//!    radius r at range D, area = π r² √det(G) / D², width = 2 r √G₀₀ / D, height = 2 r √G₁₁ / D
-//!    with G = J Jᵀ the local image Jacobian at unit range along the ray. A real drone is not
-//!    a sphere: each cue gets a learned view-dependent factor exp(β·φ(view)) with φ the
-//!    quadratic terms of the viewing direction (exact for an ellipsoid's area, to first order
-//!    for the rest), and a noise model var(ln m) = s₀ + s₁/m² (relative noise + pixel
-//!    quantisation). The cues are fused by generalised least squares in ln D with their
-//!    measured correlation (a segmentation error scales them all together).
+//! 2. Range cues ([`cues`]): blob area, and bounding-box width and height when present, each
+//!    with a learned view-dependent size factor and noise model — on the view in the drone's
+//!    body frame when the rows carry the vehicle's attitude, with a second cue set on the NED
+//!    view alone for frames whose attitude is unknown. The cues are fused by generalised
+//!    least squares in ln D with their measured correlation.
 //! 3. A soft prior on the training flight volume weights the range along the ray; the
 //!    estimate is the posterior median. This is what a regressor trained on the same volume
 //!    learns implicitly, made explicit with a handful of parameters, so it needs little data.
@@ -17,8 +14,14 @@
 //!    geometry misses — kept only if they lower the error on held-out contiguous time, since
 //!    residual boosting that shines on random frames can be worse on new flights.
 
-use nalgebra::{Matrix3, Vector2, Vector3};
+use nalgebra::{Vector2, Vector3};
 use serde::{Deserialize, Serialize};
+
+mod cues;
+
+pub use cues::{CueKind, CueSet, RangeCue, PHI};
+
+use cues::{cue_estimates, fit_cue_set, fuse, ray, Ray, FOLDS};
 
 use super::gbdt::{Binned, Gbdt, GbdtParams, Growth};
 use super::geometric::calibrate;
@@ -27,65 +30,6 @@ use super::settings::BestSettings;
 use super::{FeatureName, Observation, TrainData};
 use crate::camera::PinholeCamera;
 use crate::error::{Error, Result};
-
-/// A range cue: which blob measurement and how it scales with range.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum CueKind {
-    /// Blob area, ∝ 1/D².
-    Area,
-    /// Bounding-box width, ∝ 1/D.
-    Width,
-    /// Bounding-box height, ∝ 1/D.
-    Height,
-}
-
-impl CueKind {
-    fn exponent(self) -> f64 {
-        match self {
-            CueKind::Area => 2.0,
-            CueKind::Width | CueKind::Height => 1.0,
-        }
-    }
-
-    fn measure(self, o: &Observation) -> Option<f64> {
-        let m = match self {
-            CueKind::Area => Some(o.area),
-            CueKind::Width => o.w,
-            CueKind::Height => o.h,
-        }?;
-        (m > 0.0 && m.is_finite()).then_some(m)
-    }
-
-    fn slot(self) -> usize {
-        self as usize
-    }
-}
-
-/// View terms φ(w) of the size factor, w = unit vector from drone to camera (site NED):
-/// [1, w_d², w_d⁴, w_n² − w_e², 2·w_n·w_e]. The elevation terms describe a drone whose shape
-/// is, on average over its yaw, symmetric about the vertical (area changes with how far above
-/// or below the camera it is); the last two a fixed-heading drone seen from different
-/// azimuths.
-const PHI: usize = 5;
-
-/// Candidate bases (which φ terms a cue may use), simplest first. Each cue keeps the one with
-/// the lowest error on held-out time: a basis that fits one flight's views in-sample but not
-/// the next minute's is worse than none.
-const BASES: [&[usize]; 4] = [&[0], &[0, 1], &[0, 1, 2], &[0, 1, 3, 4]];
-
-/// Contiguous time folds for the held-out choices.
-const FOLDS: usize = 5;
-
-/// One fitted range cue.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RangeCue {
-    pub kind: CueKind,
-    /// ln of the size factor, linear in φ(view) (see [`PHI`]); unused terms are zero.
-    pub beta: [f64; PHI],
-    /// Noise model of ln(measurement): variance = noise[0] + noise[1] / m².
-    pub noise: [f64; 2],
-}
 
 /// Prior on positions (site NED, m): a mixture of "inside the training volume" (a box, flat
 /// inside, Gaussian fall-off of width `tau` outside) and "anywhere" (flat, with the density
@@ -157,10 +101,11 @@ pub struct BestModel {
     pub camera: PinholeCamera,
     /// Bearing noise, radians (robust reprojection error / focal length).
     pub bearing_sigma_rad: f64,
-    /// Range cues in use.
-    pub cues: Vec<RangeCue>,
-    /// Correlation of the cues' ln-range errors, 3×3 row-major over (area, width, height).
-    pub cue_corr: [f64; 9],
+    /// Range cues on the NED view: for observations without attitude.
+    pub cues: CueSet,
+    /// Range cues on the body-frame view, for observations with the vehicle's attitude
+    /// (None: the training rows had none).
+    pub attitude_cues: Option<CueSet>,
     /// Flight-volume prior, if enabled.
     pub prior: Option<VolumePrior>,
     /// Boosted correction of ln(range) along the ray, if it earned its place on held-out
@@ -187,100 +132,6 @@ impl GeoPrediction {
     fn inputs(&self) -> &[f64] {
         &self.inputs[..self.n_inputs]
     }
-}
-
-struct Ray {
-    dir: Vector3<f64>,
-    /// Cue values of a unit sphere at unit range (area, width, height).
-    base: [f64; 3],
-    phi: [f64; PHI],
-}
-
-fn phi(dir: &Vector3<f64>) -> [f64; PHI] {
-    let w = -dir;
-    let d2 = w.z * w.z;
-    [1.0, d2, d2 * d2, w.x * w.x - w.y * w.y, 2.0 * w.x * w.y]
-}
-
-/// Fit a cue's β with the basis that predicts held-out time best. Returns β and the
-/// out-of-fold residuals (what the noise model and the cue correlations are fitted to).
-fn fit_cue_beta(rows: &[[f64; PHI]], y: &[f64], fold: &[usize]) -> ([f64; PHI], Vec<f64>) {
-    let fit_on = |basis: &[usize], keep: &dyn Fn(usize) -> bool| -> [f64; PHI] {
-        let (mut xs, mut ys) = (Vec::new(), Vec::new());
-        for (i, r) in rows.iter().enumerate().filter(|(i, _)| keep(*i)) {
-            let mut x = [0.0; PHI];
-            for &k in basis {
-                x[k] = r[k];
-            }
-            xs.push(x);
-            ys.push(y[i]);
-        }
-        let b = least_squares::<PHI>(&xs, &ys, 1e-9);
-        let mut out = [0.0; PHI];
-        for &k in basis {
-            out[k] = b[k];
-        }
-        out
-    };
-    let mut best: Option<(f64, &[usize], Vec<f64>)> = None;
-    for basis in BASES {
-        let mut oof = vec![0.0; rows.len()];
-        for f in 0..FOLDS {
-            let beta = fit_on(basis, &|i| fold[i] != f);
-            for i in (0..rows.len()).filter(|&i| fold[i] == f) {
-                oof[i] = y[i] - dot(&beta, &rows[i]);
-            }
-        }
-        let mse = oof.iter().map(|e| e * e).sum::<f64>() / oof.len().max(1) as f64;
-        // A richer basis must earn its terms: at least 2 % lower held-out error.
-        if best.as_ref().is_none_or(|(b, _, _)| mse < 0.98 * b) {
-            best = Some((mse, basis, oof));
-        }
-    }
-    let (_, basis, oof) = best.expect("at least one basis");
-    (fit_on(basis, &|_| true), oof)
-}
-
-fn ray(camera: &PinholeCamera, kinv: &Matrix3<f64>, u: f64, v: f64) -> Ray {
-    let d = kinv * Vector3::new(u, v, 1.0);
-    let dir = (camera.r.inverse() * d).normalize();
-    let j = camera.jacobian(&(camera.centre + dir));
-    let g = j * j.transpose();
-    Ray {
-        dir,
-        base: [
-            std::f64::consts::PI * g.determinant().max(1e-300).sqrt(),
-            2.0 * g[(0, 0)].max(1e-300).sqrt(),
-            2.0 * g[(1, 1)].max(1e-300).sqrt(),
-        ],
-        phi: phi(&dir),
-    }
-}
-
-fn dot(a: &[f64; PHI], b: &[f64; PHI]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
-}
-
-/// Ridge-regularised least squares y ≈ X β for small dense problems.
-fn least_squares<const P: usize>(rows: &[[f64; P]], y: &[f64], ridge: f64) -> [f64; P] {
-    let mut a = nalgebra::SMatrix::<f64, P, P>::zeros();
-    let mut b = nalgebra::SVector::<f64, P>::zeros();
-    for (r, &t) in rows.iter().zip(y) {
-        let x = nalgebra::SVector::<f64, P>::from_column_slice(r);
-        a += x * x.transpose();
-        b += x * t;
-    }
-    let scale = (0..P).map(|i| a[(i, i)]).fold(0.0, f64::max).max(1e-300);
-    for i in 0..P {
-        a[(i, i)] += ridge * scale;
-    }
-    let sol = a
-        .cholesky()
-        .map(|c| c.solve(&b))
-        .unwrap_or_else(nalgebra::SVector::<f64, P>::zeros);
-    let mut out = [0.0; P];
-    out.copy_from_slice(sol.as_slice());
-    out
 }
 
 fn residual_params(s: &BestSettings) -> GbdtParams {
@@ -393,7 +244,7 @@ impl BestModel {
         let rays: Vec<Ray> = data
             .obs
             .iter()
-            .map(|o| ray(&camera, &kinv, o.u, o.v))
+            .map(|o| ray(&camera, &kinv, o.u, o.v, o.att.as_ref()))
             .collect();
         let ln_d: Vec<f64> = data
             .labels
@@ -415,65 +266,20 @@ impl BestModel {
         } else {
             &[CueKind::Area]
         };
-        let mut cues = Vec::new();
-        // Standardised ln-range errors of each cue, per row (NaN where absent).
-        let mut z = vec![[f64::NAN; 3]; data.obs.len()];
-        for &kind in kinds {
-            let p = kind.exponent();
-            let mut rows = Vec::new();
-            let mut y = Vec::new();
-            let mut ms = Vec::new();
-            let mut idx = Vec::new();
-            for (i, (o, r)) in data.obs.iter().zip(&rays).enumerate() {
-                if let Some(m) = kind.measure(o) {
-                    rows.push(r.phi);
-                    y.push(m.ln() - r.base[kind.slot()].ln() + p * ln_d[i]);
-                    ms.push(m);
-                    idx.push(i);
-                }
-            }
-            if rows.len() < 12 {
-                continue;
-            }
-            let fold: Vec<usize> = idx.iter().map(|&i| folds[i]).collect();
-            let (beta, e) = fit_cue_beta(&rows, &y, &fold);
-            let mut e2: Vec<f64> = e.iter().map(|x| x * x).collect();
-            let cap = super::metrics::percentile(&e2, 0.995);
-            e2.iter_mut().for_each(|x| *x = x.min(cap));
-            let noise = noise_model(&e2, &ms);
-            for ((&i, &ei), &m) in idx.iter().zip(&e).zip(&ms) {
-                z[i][kind.slot()] = ei / (noise[0] + noise[1] / (m * m)).sqrt();
-            }
-            cues.push(RangeCue { kind, beta, noise });
-        }
-        if cues.is_empty() {
-            return Err(Error::bad_input(
+        let cues = fit_cue_set(kinds, data.obs, &rays, &ln_d, &folds, false).ok_or_else(|| {
+            Error::bad_input(
                 "training data",
                 "best: no usable range cue (area must be positive)",
-            ));
-        }
-        let mut corr = [0.0; 9];
-        for a in 0..3 {
-            for b in 0..3 {
-                if a == b {
-                    corr[a * 3 + b] = 1.0;
-                    continue;
-                }
-                let pairs: Vec<(f64, f64)> = z
-                    .iter()
-                    .filter(|r| r[a].is_finite() && r[b].is_finite())
-                    .map(|r| (r[a], r[b]))
-                    .collect();
-                if pairs.len() < 12 {
-                    continue;
-                }
-                let saa: f64 = pairs.iter().map(|p| p.0 * p.0).sum();
-                let sbb: f64 = pairs.iter().map(|p| p.1 * p.1).sum();
-                let sab: f64 = pairs.iter().map(|p| p.0 * p.1).sum();
-                // Shrunk towards independence so the fusion never inverts a singular matrix.
-                corr[a * 3 + b] = 0.98 * sab / (saa * sbb).sqrt().max(1e-300);
-            }
-        }
+            )
+        })?;
+        // The body-view set only when nearly every row has attitude: fitted on a minority,
+        // it would describe a few views of the airframe and be used on all of them.
+        let with_att = data.obs.iter().filter(|o| o.att.is_some()).count();
+        let attitude_cues = if with_att * 10 >= data.obs.len() * 9 {
+            fit_cue_set(kinds, data.obs, &rays, &ln_d, &folds, true)
+        } else {
+            None
+        };
         let prior = s.volume_prior.then(|| {
             let mut lo = [f64::INFINITY; 3];
             let mut hi = [f64::NEG_INFINITY; 3];
@@ -490,7 +296,7 @@ impl BestModel {
             bearing_sigma_rad: fit.robust_sigma_px / f,
             camera,
             cues,
-            cue_corr: corr,
+            attitude_cues,
             prior,
             residual: None,
         })
@@ -518,9 +324,10 @@ impl BestModel {
             .k
             .try_inverse()
             .expect("calibrated intrinsics are invertible");
-        let r = ray(cam, &kinv, o.u, o.v);
-        let (est, sd, present) = self.cue_estimates(&r, o);
-        let (t_hat, var) = fuse(&est, &sd, &present, &self.cue_corr);
+        let r = ray(cam, &kinv, o.u, o.v, o.att.as_ref());
+        let set = self.cue_set(o);
+        let (est, sd, present) = cue_estimates(set, &r, o);
+        let (t_hat, var) = fuse(&est, &sd, &present, &set.corr);
         let sd_t = var.max(0.0).sqrt();
         let (range, range_sd) = self.range_posterior(&r.dir, t_hat, sd_t);
         let perp = range * self.bearing_sigma_rad;
@@ -554,21 +361,12 @@ impl BestModel {
         }
     }
 
-    /// Per-cue ln-range estimates (ln m), their standard deviations, and which cues measured.
-    fn cue_estimates(&self, r: &Ray, o: &Observation) -> ([f64; 3], [f64; 3], [bool; 3]) {
-        let mut est = [0.0; 3];
-        let mut sd = [1e6; 3];
-        let mut present = [false; 3];
-        for cue in &self.cues {
-            if let Some(m) = cue.kind.measure(o) {
-                let p = cue.kind.exponent();
-                let k = cue.kind.slot();
-                est[k] = (r.base[k].ln() + dot(&cue.beta, &r.phi) - m.ln()) / p;
-                sd[k] = (cue.noise[0] + cue.noise[1] / (m * m)).sqrt() / p;
-                present[k] = true;
-            }
+    /// The cue set for `o`: the body-view one when `o` carries attitude and the model has it.
+    fn cue_set(&self, o: &Observation) -> &CueSet {
+        match (&self.attitude_cues, o.att) {
+            (Some(set), Some(_)) => set,
+            _ => &self.cues,
         }
-        (est, sd, present)
     }
 
     /// Diagnostics: each cue's range estimate (ln metres, σ) for area, width, height (None
@@ -579,9 +377,10 @@ impl BestModel {
             .k
             .try_inverse()
             .expect("calibrated intrinsics are invertible");
-        let r = ray(&self.camera, &kinv, o.u, o.v);
-        let (est, sd, present) = self.cue_estimates(&r, o);
-        let (t, var) = fuse(&est, &sd, &present, &self.cue_corr);
+        let r = ray(&self.camera, &kinv, o.u, o.v, o.att.as_ref());
+        let set = self.cue_set(o);
+        let (est, sd, present) = cue_estimates(set, &r, o);
+        let (t, var) = fuse(&est, &sd, &present, &set.corr);
         RangeCues {
             per_cue: [0, 1, 2].map(|k| present[k].then_some((est[k], sd[k]))),
             fused: (t, var.max(0.0).sqrt()),
@@ -660,57 +459,4 @@ impl BestModel {
         };
         (self.camera.centre + g.dir * range, g.sigma)
     }
-}
-
-/// Generalised least squares fusion of the cues' ln-range estimates with correlation
-/// `corr` (3×3 row-major): returns (ln range, its variance).
-fn fuse(est: &[f64; 3], sd: &[f64; 3], present: &[bool; 3], corr: &[f64; 9]) -> (f64, f64) {
-    let mut cov = Matrix3::zeros();
-    for a in 0..3 {
-        for b in 0..3 {
-            let rho = if present[a] && present[b] {
-                corr[a * 3 + b]
-            } else if a == b {
-                1.0
-            } else {
-                0.0
-            };
-            cov[(a, b)] = rho * sd[a] * sd[b];
-        }
-    }
-    let first = present.iter().position(|&p| p).unwrap_or(0);
-    if let Some(inv) = cov.try_inverse() {
-        let w = inv * Vector3::repeat(1.0);
-        let total = w.sum();
-        if total > 0.0 && total.is_finite() {
-            let t = (0..3)
-                .filter(|&k| present[k])
-                .map(|k| w[k] * est[k])
-                .sum::<f64>()
-                / total;
-            return (t, 1.0 / total);
-        }
-    }
-    (est[first], sd[first] * sd[first])
-}
-
-/// Fit var = s₀ + s₁/m² to squared residuals `e2` by non-negative least squares.
-fn noise_model(e2: &[f64], m: &[f64]) -> [f64; 2] {
-    let rows: Vec<[f64; 2]> = m.iter().map(|&m| [1.0, 1.0 / (m * m)]).collect();
-    let mut c = least_squares::<2>(&rows, e2, 1e-12);
-    if c[0] < 0.0 || c[1] < 0.0 {
-        // One term only: keep whichever fits better.
-        let mean = e2.iter().sum::<f64>() / e2.len() as f64;
-        let x: Vec<f64> = rows.iter().map(|r| r[1]).collect();
-        let s1 = e2.iter().zip(&x).map(|(a, b)| a * b).sum::<f64>()
-            / x.iter().map(|b| b * b).sum::<f64>().max(1e-300);
-        let sse0: f64 = e2.iter().map(|a| (a - mean).powi(2)).sum();
-        let sse1: f64 = e2.iter().zip(&x).map(|(a, b)| (a - s1 * b).powi(2)).sum();
-        c = if sse0 <= sse1 {
-            [mean, 0.0]
-        } else {
-            [0.0, s1.max(0.0)]
-        };
-    }
-    [c[0].max(1e-14), c[1].max(0.0)]
 }

@@ -1,0 +1,398 @@
+//! Range cues of `best`: blob measurements whose size scales with range, each with a learned
+//! view-dependent size factor, a noise model, and their fusion.
+//!
+//! For a sphere of radius r at range D, area = π r² √det(G) / D², width = 2 r √G₀₀ / D,
+//! height = 2 r √G₁₁ / D with G = J Jᵀ the local image Jacobian at unit range along the ray.
+//! A real drone is not a sphere: each cue gets a factor exp(β·φ(view)), linear in view terms φ
+//! (below), and a noise model var(ln m) = s₀ + s₁/m² (relative noise + pixel quantisation).
+//!
+//! **Why attitude.** A quadcopter's silhouette depends on where the camera sits *in the
+//! drone's body frame*: seen nose-on, the rear rotors hide behind the front ones and the
+//! bounding box is ~40 % narrower than seen along an arm; seen from a few degrees above the
+//! rotor plane, the discs are edge-on and the area is a fraction of what it is from 30°
+//! below. A flight that approaches the camera head-on (the usual landing) shows views the
+//! survey saw only at other elevations, and a factor on the NED view direction alone mixes
+//! these up — the error it leaves is tens of per cent of the range. With the vehicle's
+//! ATTITUDE (valid without GNSS: compass and IMU) the view is known in the body frame and
+//! the factor becomes a property of the airframe, the same on the survey and the landing.
+
+use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::camera::PinholeCamera;
+use crate::regress::{Attitude, Observation};
+
+/// A range cue: which blob measurement and how it scales with range.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CueKind {
+    /// Blob area, ∝ 1/D².
+    Area,
+    /// Bounding-box width, ∝ 1/D.
+    Width,
+    /// Bounding-box height, ∝ 1/D.
+    Height,
+}
+
+impl CueKind {
+    pub(super) fn exponent(self) -> f64 {
+        match self {
+            CueKind::Area => 2.0,
+            CueKind::Width | CueKind::Height => 1.0,
+        }
+    }
+
+    pub(super) fn measure(self, o: &Observation) -> Option<f64> {
+        let m = match self {
+            CueKind::Area => Some(o.area),
+            CueKind::Width => o.w,
+            CueKind::Height => o.h,
+        }?;
+        (m > 0.0 && m.is_finite()).then_some(m)
+    }
+
+    pub(super) fn slot(self) -> usize {
+        self as usize
+    }
+}
+
+/// View terms φ of the size factor. With w the unit vector from drone to camera (site NED)
+/// and b = Rᵀw the same in the body frame (FRD), ψ = atan2(b_y, b_x) its azimuth about the
+/// body's vertical and ρ² = 1 − b_z²:
+///
+/// - 0..=4, NED view: [1, w_d², w_d⁴, w_n² − w_e², 2·w_n·w_e] — a drone symmetric about the
+///   vertical on average over its yaw (elevation terms) and a fixed-heading drone seen from
+///   other azimuths;
+/// - 5..=11, body view (zero without attitude): [ρ² cos 2ψ, ρ² sin 2ψ, ρ² cos 4ψ, ρ² sin 4ψ,
+///   ρ² cos 8ψ, b_z², |b_z|] — an X-quad's four-fold symmetry (arms, rotor overlap), the
+///   body's fore/aft elongation, and how far the camera is out of the rotor plane (discs
+///   edge-on or open).
+pub const PHI: usize = 12;
+
+/// First body-view term.
+const BODY: usize = 5;
+
+/// Candidate bases (which φ terms a cue may use), simplest first. Each cue keeps the one with
+/// the lowest error on held-out time: a basis that fits one flight's views in-sample but not
+/// the next minute's is worse than none.
+const BASES: [&[usize]; 4] = [&[0], &[0, 1], &[0, 1, 2], &[0, 1, 3, 4]];
+
+/// Further bases when the training rows carry attitude.
+const ATTITUDE_BASES: [&[usize]; 4] = [
+    &[0, 7, 9],
+    &[0, 7, 9, 10, 11],
+    &[0, 5, 6, 7, 9, 10, 11],
+    &[0, 1, 2, 5, 6, 7, 8, 9, 10, 11],
+];
+
+/// Contiguous time folds for the held-out choices.
+pub(super) const FOLDS: usize = 5;
+
+/// One fitted range cue.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RangeCue {
+    pub kind: CueKind,
+    /// ln of the size factor, linear in φ(view) (see [`PHI`]); unused terms are zero.
+    pub beta: [f64; PHI],
+    /// Noise model of ln(measurement): variance = noise[0] + noise[1] / m².
+    pub noise: [f64; 2],
+}
+
+impl RangeCue {
+    /// Whether the factor uses the body-frame (attitude) terms.
+    pub fn uses_attitude(&self) -> bool {
+        self.beta[BODY..].iter().any(|b| *b != 0.0)
+    }
+}
+
+/// Cues fitted together, with the correlation of their ln-range errors, 3×3 row-major over
+/// (area, width, height): a segmentation error scales them all together.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CueSet {
+    pub cues: Vec<RangeCue>,
+    pub corr: [f64; 9],
+}
+
+/// A pixel's viewing ray and the cue values of a unit sphere at unit range along it.
+pub(super) struct Ray {
+    pub dir: Vector3<f64>,
+    /// Area, width, height of a unit sphere at unit range.
+    pub base: [f64; 3],
+    pub phi: [f64; PHI],
+}
+
+/// The ray through pixel (u, v) of `camera` (`kinv` = K⁻¹), with the view terms of a drone at
+/// attitude `att`.
+pub(super) fn ray(
+    camera: &PinholeCamera,
+    kinv: &Matrix3<f64>,
+    u: f64,
+    v: f64,
+    att: Option<&Attitude>,
+) -> Ray {
+    let d = kinv * Vector3::new(u, v, 1.0);
+    let dir = (camera.r.inverse() * d).normalize();
+    let j = camera.jacobian(&(camera.centre + dir));
+    let g = j * j.transpose();
+    Ray {
+        dir,
+        base: [
+            std::f64::consts::PI * g.determinant().max(1e-300).sqrt(),
+            2.0 * g[(0, 0)].max(1e-300).sqrt(),
+            2.0 * g[(1, 1)].max(1e-300).sqrt(),
+        ],
+        phi: phi(&dir, att),
+    }
+}
+
+fn phi(dir: &Vector3<f64>, att: Option<&Attitude>) -> [f64; PHI] {
+    let w = -dir;
+    let d2 = w.z * w.z;
+    let mut out = [0.0; PHI];
+    out[..BODY].copy_from_slice(&[1.0, d2, d2 * d2, w.x * w.x - w.y * w.y, 2.0 * w.x * w.y]);
+    if let Some(a) = att {
+        let b = a.rotation().inverse() * w;
+        let rho2 = (b.x * b.x + b.y * b.y).max(0.0);
+        let psi = b.y.atan2(b.x);
+        out[BODY..].copy_from_slice(&[
+            rho2 * (2.0 * psi).cos(),
+            rho2 * (2.0 * psi).sin(),
+            rho2 * (4.0 * psi).cos(),
+            rho2 * (4.0 * psi).sin(),
+            rho2 * (8.0 * psi).cos(),
+            b.z * b.z,
+            b.z.abs(),
+        ]);
+    }
+    out
+}
+
+pub(super) fn dot(a: &[f64; PHI], b: &[f64; PHI]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Fit one cue set on rows `use_row` of the training data: per cue, β with the basis that
+/// predicts held-out time best (`attitude`: the body-view bases are candidates too), its
+/// noise model, and the cues' error correlation. `ln_d` is ln of the true range, `folds`
+/// each row's contiguous time fold. None if no cue has enough rows.
+pub(super) fn fit_cue_set(
+    kinds: &[CueKind],
+    obs: &[Observation],
+    rays: &[Ray],
+    ln_d: &[f64],
+    folds: &[usize],
+    attitude: bool,
+) -> Option<CueSet> {
+    let mut cues = Vec::new();
+    // Standardised ln-range errors of each cue, per row (NaN where absent).
+    let mut z = vec![[f64::NAN; 3]; obs.len()];
+    let bases: Vec<&[usize]> = if attitude {
+        BASES.iter().chain(&ATTITUDE_BASES).copied().collect()
+    } else {
+        BASES.to_vec()
+    };
+    for &kind in kinds {
+        let p = kind.exponent();
+        let (mut rows, mut y, mut ms, mut idx) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for (i, (o, r)) in obs.iter().zip(rays).enumerate() {
+            if attitude && o.att.is_none() {
+                continue;
+            }
+            if let Some(m) = kind.measure(o) {
+                rows.push(r.phi);
+                y.push(m.ln() - r.base[kind.slot()].ln() + p * ln_d[i]);
+                ms.push(m);
+                idx.push(i);
+            }
+        }
+        if rows.len() < 12 {
+            continue;
+        }
+        let fold: Vec<usize> = idx.iter().map(|&i| folds[i]).collect();
+        let (beta, e) = fit_cue_beta(&rows, &y, &fold, &bases);
+        // Squared residuals clipped at 2.5 robust σ: the fusion's weights must describe the
+        // bulk of a cue's errors, not the few frames where the tracker's box also held a
+        // shadow, a ghost or the bird (a width cue with such tails would otherwise be
+        // weighted as if all its frames were that bad).
+        let mut e2: Vec<f64> = e.iter().map(|x| x * x).collect();
+        let cap = 6.25 * 2.198 * super::super::metrics::percentile(&e2, 0.5);
+        e2.iter_mut().for_each(|x| *x = x.min(cap));
+        let noise = noise_model(&e2, &ms);
+        for ((&i, &ei), &m) in idx.iter().zip(&e).zip(&ms) {
+            z[i][kind.slot()] = ei / (noise[0] + noise[1] / (m * m)).sqrt();
+        }
+        cues.push(RangeCue { kind, beta, noise });
+    }
+    if cues.is_empty() {
+        return None;
+    }
+    let mut corr = [0.0; 9];
+    for a in 0..3 {
+        for b in 0..3 {
+            if a == b {
+                corr[a * 3 + b] = 1.0;
+                continue;
+            }
+            let pairs: Vec<(f64, f64)> = z
+                .iter()
+                .filter(|r| r[a].is_finite() && r[b].is_finite())
+                .map(|r| (r[a], r[b]))
+                .collect();
+            if pairs.len() < 12 {
+                continue;
+            }
+            let saa: f64 = pairs.iter().map(|p| p.0 * p.0).sum();
+            let sbb: f64 = pairs.iter().map(|p| p.1 * p.1).sum();
+            let sab: f64 = pairs.iter().map(|p| p.0 * p.1).sum();
+            // Shrunk towards independence so the fusion never inverts a singular matrix.
+            corr[a * 3 + b] = 0.98 * sab / (saa * sbb).sqrt().max(1e-300);
+        }
+    }
+    Some(CueSet { cues, corr })
+}
+
+/// Fit a cue's β with the basis among `bases` that predicts held-out time best. Returns β
+/// and the out-of-fold residuals (what the noise model and the cue correlations are fitted
+/// to).
+fn fit_cue_beta(
+    rows: &[[f64; PHI]],
+    y: &[f64],
+    fold: &[usize],
+    bases: &[&[usize]],
+) -> ([f64; PHI], Vec<f64>) {
+    let fit_on = |basis: &[usize], keep: &dyn Fn(usize) -> bool| -> [f64; PHI] {
+        let (mut xs, mut ys) = (Vec::new(), Vec::new());
+        for (i, r) in rows.iter().enumerate().filter(|(i, _)| keep(*i)) {
+            let mut x = [0.0; PHI];
+            for &k in basis {
+                x[k] = r[k];
+            }
+            xs.push(x);
+            ys.push(y[i]);
+        }
+        let b = least_squares::<PHI>(&xs, &ys, 1e-9);
+        let mut out = [0.0; PHI];
+        for &k in basis {
+            out[k] = b[k];
+        }
+        out
+    };
+    let mut best: Option<(f64, &[usize], Vec<f64>)> = None;
+    for &basis in bases {
+        let mut oof = vec![0.0; rows.len()];
+        for f in 0..FOLDS {
+            let beta = fit_on(basis, &|i| fold[i] != f);
+            for i in (0..rows.len()).filter(|&i| fold[i] == f) {
+                oof[i] = y[i] - dot(&beta, &rows[i]);
+            }
+        }
+        let mse = oof.iter().map(|e| e * e).sum::<f64>() / oof.len().max(1) as f64;
+        // A richer basis must earn its terms: at least 2 % lower held-out error.
+        if best.as_ref().is_none_or(|(b, _, _)| mse < 0.98 * b) {
+            best = Some((mse, basis, oof));
+        }
+    }
+    let (_, basis, oof) = best.expect("at least one basis");
+    (fit_on(basis, &|_| true), oof)
+}
+
+/// Per-cue ln-range estimates (ln m), their standard deviations, and which cues measured.
+pub(super) fn cue_estimates(
+    set: &CueSet,
+    r: &Ray,
+    o: &Observation,
+) -> ([f64; 3], [f64; 3], [bool; 3]) {
+    let mut est = [0.0; 3];
+    let mut sd = [1e6; 3];
+    let mut present = [false; 3];
+    for cue in &set.cues {
+        if let Some(m) = cue.kind.measure(o) {
+            let p = cue.kind.exponent();
+            let k = cue.kind.slot();
+            est[k] = (r.base[k].ln() + dot(&cue.beta, &r.phi) - m.ln()) / p;
+            sd[k] = (cue.noise[0] + cue.noise[1] / (m * m)).sqrt() / p;
+            present[k] = true;
+        }
+    }
+    (est, sd, present)
+}
+
+/// Ridge-regularised least squares y ≈ X β for small dense problems.
+pub(super) fn least_squares<const P: usize>(rows: &[[f64; P]], y: &[f64], ridge: f64) -> [f64; P] {
+    let mut a = nalgebra::SMatrix::<f64, P, P>::zeros();
+    let mut b = nalgebra::SVector::<f64, P>::zeros();
+    for (r, &t) in rows.iter().zip(y) {
+        let x = nalgebra::SVector::<f64, P>::from_column_slice(r);
+        a += x * x.transpose();
+        b += x * t;
+    }
+    let scale = (0..P).map(|i| a[(i, i)]).fold(0.0, f64::max).max(1e-300);
+    for i in 0..P {
+        a[(i, i)] += ridge * scale;
+    }
+    let sol = a
+        .cholesky()
+        .map(|c| c.solve(&b))
+        .unwrap_or_else(nalgebra::SVector::<f64, P>::zeros);
+    let mut out = [0.0; P];
+    out.copy_from_slice(sol.as_slice());
+    out
+}
+
+/// Generalised least squares fusion of the cues' ln-range estimates with correlation
+/// `corr` (3×3 row-major): returns (ln range, its variance).
+pub(super) fn fuse(
+    est: &[f64; 3],
+    sd: &[f64; 3],
+    present: &[bool; 3],
+    corr: &[f64; 9],
+) -> (f64, f64) {
+    let mut cov = Matrix3::zeros();
+    for a in 0..3 {
+        for b in 0..3 {
+            let rho = if present[a] && present[b] {
+                corr[a * 3 + b]
+            } else if a == b {
+                1.0
+            } else {
+                0.0
+            };
+            cov[(a, b)] = rho * sd[a] * sd[b];
+        }
+    }
+    let first = present.iter().position(|&p| p).unwrap_or(0);
+    if let Some(inv) = cov.try_inverse() {
+        let w = inv * Vector3::repeat(1.0);
+        let total = w.sum();
+        if total > 0.0 && total.is_finite() {
+            let t = (0..3)
+                .filter(|&k| present[k])
+                .map(|k| w[k] * est[k])
+                .sum::<f64>()
+                / total;
+            return (t, 1.0 / total);
+        }
+    }
+    (est[first], sd[first] * sd[first])
+}
+
+/// Fit var = s₀ + s₁/m² to squared residuals `e2` by non-negative least squares.
+pub(super) fn noise_model(e2: &[f64], m: &[f64]) -> [f64; 2] {
+    let rows: Vec<[f64; 2]> = m.iter().map(|&m| [1.0, 1.0 / (m * m)]).collect();
+    let mut c = least_squares::<2>(&rows, e2, 1e-12);
+    if c[0] < 0.0 || c[1] < 0.0 {
+        // One term only: keep whichever fits better.
+        let mean = e2.iter().sum::<f64>() / e2.len() as f64;
+        let x: Vec<f64> = rows.iter().map(|r| r[1]).collect();
+        let s1 = e2.iter().zip(&x).map(|(a, b)| a * b).sum::<f64>()
+            / x.iter().map(|b| b * b).sum::<f64>().max(1e-300);
+        let sse0: f64 = e2.iter().map(|a| (a - mean).powi(2)).sum();
+        let sse1: f64 = e2.iter().zip(&x).map(|(a, b)| (a - s1 * b).powi(2)).sum();
+        c = if sse0 <= sse1 {
+            [mean, 0.0]
+        } else {
+            [0.0, s1.max(0.0)]
+        };
+    }
+    [c[0].max(1e-14), c[1].max(0.0)]
+}
