@@ -39,7 +39,7 @@ impl Default for SmootherSettings {
     fn default() -> Self {
         SmootherSettings {
             enabled: true,
-            accel_noise: 2.0,
+            accel_noise: 8.0,
             gate_chi2: 16.3,
             max_rejections: 5,
             max_gap_s: 1.0,

@@ -178,6 +178,18 @@ pub fn run(args: &BenchRegressArgs, settings: &Settings) -> anyhow::Result<()> {
             test_bounds: None,
         },
         Scenario {
+            // The same yawing quad with the yaw its ATTITUDE stream would give.
+            name: "quad+bbox+attitude/pixel",
+            spec: SynthSpec {
+                shape: DroneShape::Quad,
+                camera_at: other_camera,
+                bbox: true,
+                attitude: true,
+                ..SynthSpec::paper(n_train, args.seed, Noise::Pixel)
+            },
+            test_bounds: None,
+        },
+        Scenario {
             name: "outside-box/pixel",
             spec: SynthSpec::paper(n_train, args.seed, Noise::Pixel),
             test_bounds: Some((

@@ -173,18 +173,36 @@ impl BestModel {
     ) -> Result<Self> {
         let mut model = Self::fit_geometry(s, features, data)?;
         if let Some(h) = &holdout {
-            if features.contains(&FeatureName::H) {
-                let plain: Vec<FeatureName> = features
+            // Each bounding-box cue must earn its place on held-out time: the box's height
+            // follows the rotor discs' foreshortening and the landing gear, and can describe
+            // the survey well and an approach badly even where the width does not.
+            let without = |drop: &[FeatureName]| -> Vec<FeatureName> {
+                features
                     .iter()
                     .copied()
-                    .filter(|f| !matches!(f, FeatureName::W | FeatureName::H))
-                    .collect();
-                let alt = Self::fit_geometry(s, &plain, data)?;
-                let (with_box, without) = (model.holdout_mad(h), alt.holdout_mad(h));
-                tracing::info!("best: held-out MAD {with_box:.3} m with bounding-box cues, {without:.3} m without");
-                if without <= with_box {
-                    model = alt;
+                    .filter(|f| !drop.contains(f))
+                    .collect()
+            };
+            if features.contains(&FeatureName::W) || features.contains(&FeatureName::H) {
+                let mut scored = vec![(model.holdout_mad(h), "area, width, height")];
+                let mut best_mad = scored[0].0;
+                for (drop, name) in [
+                    (&[FeatureName::H][..], "area, width"),
+                    (&[FeatureName::W, FeatureName::H][..], "area"),
+                ] {
+                    let alt = Self::fit_geometry(s, &without(drop), data)?;
+                    let mad = alt.holdout_mad(h);
+                    scored.push((mad, name));
+                    if mad <= best_mad {
+                        best_mad = mad;
+                        model = alt;
+                    }
                 }
+                let list: Vec<String> = scored
+                    .iter()
+                    .map(|(m, n)| format!("{m:.3} m with {n}"))
+                    .collect();
+                tracing::info!("best: held-out MAD {}", list.join(", "));
             }
         }
         if s.residual_trees == 0 {
@@ -260,12 +278,14 @@ impl BestModel {
         for (rank, &i) in order.iter().enumerate() {
             folds[i] = rank * FOLDS / order.len().max(1);
         }
-        let use_bbox = features.contains(&FeatureName::W) && features.contains(&FeatureName::H);
-        let kinds: &[CueKind] = if use_bbox {
-            &[CueKind::Area, CueKind::Width, CueKind::Height]
-        } else {
-            &[CueKind::Area]
-        };
+        let mut kinds = vec![CueKind::Area];
+        if features.contains(&FeatureName::W) {
+            kinds.push(CueKind::Width);
+        }
+        if features.contains(&FeatureName::H) {
+            kinds.push(CueKind::Height);
+        }
+        let kinds = &kinds[..];
         let cues = fit_cue_set(kinds, data.obs, &rays, &ln_d, &folds, false).ok_or_else(|| {
             Error::bad_input(
                 "training data",
@@ -346,8 +366,12 @@ impl BestModel {
             o.area.ln(),
         ]);
         let mut n_inputs = 8;
-        if self.features.contains(&FeatureName::H) {
-            for k in [CueKind::Width.slot(), CueKind::Height.slot()] {
+        for (name, kind) in [
+            (FeatureName::W, CueKind::Width),
+            (FeatureName::H, CueKind::Height),
+        ] {
+            if self.features.contains(&name) {
+                let k = kind.slot();
                 inputs[n_inputs] = if present[k] { est[k] - t_hat } else { f64::NAN };
                 n_inputs += 1;
             }
