@@ -32,6 +32,9 @@ pub struct Track {
     pub area: f64,
     /// Mean frame-to-frame |ln(area ratio)|.
     pub area_jitter: f64,
+    /// Sum of its detections' polarities (−1 darker, +1 brighter than the background),
+    /// clamped to ±[`POLARITY_CAP`]: which side of the background the object is on.
+    pub polarity: i32,
     /// Measurement of the current frame, if any.
     pub blob: Option<Blob>,
     /// Last measurement.
@@ -179,6 +182,15 @@ const CENTROID_WOBBLE: f64 = 0.02;
 const WOBBLE_FROM_PX: f64 = 120.0;
 /// Window over which a track's recent motion is measured, µs.
 const MOTION_WINDOW_US: i64 = 2_000_000;
+/// A track whose detections agree on this much polarity (sum of signs) takes no blob of
+/// the other sign. A drone that really changes sides (a bright airframe passing from sky to
+/// dark trees) loses its track and is picked up again as a new one: a gap in the estimates,
+/// never a position from its ghost.
+const POLARITY_SETTLED: i32 = 3;
+/// Bound of a track's polarity sum.
+const POLARITY_CAP: i32 = 6;
+/// How long the UAV's polarity is remembered after the last primary that showed it, µs.
+const POLARITY_MEMORY_US: i64 = 5_000_000;
 /// A primary whose last window's motion stayed below this fraction of its size is still.
 const STILL_FRACTION: f64 = 0.25;
 /// ... or below this many `primary_min_travel_px` (small ghosts jitter by a few pixels).
@@ -224,6 +236,9 @@ pub struct Tracker {
     tracks: Vec<Track>,
     next_id: u64,
     primary: Option<u64>,
+    /// Sign of the UAV's polarity (−1 darker, +1 brighter than the background) and when a
+    /// primary last showed it, µs.
+    uav_polarity: Option<(i32, i64)>,
     stats: TrackerStats,
 }
 
@@ -235,6 +250,7 @@ impl Tracker {
             tracks: Vec::new(),
             next_id: 1,
             primary: None,
+            uav_polarity: None,
             stats: TrackerStats::default(),
         }
     }
@@ -311,7 +327,21 @@ impl Tracker {
                 b.area <= self.s.area_ratio_max * t.area.max(t.last_blob.area)
                     && b.area * self.s.area_ratio_max >= t.hold_area.max(t.area)
             };
+            // A drone does not change sides of the background from one frame to the next;
+            // its ghost does. Where the background reference took in the drone (a hover,
+            // a turn the prediction overshot, a drone that matched its surroundings and was
+            // healed), the old place shows up as an object of the opposite sign right where
+            // the track expects its drone — taking it let a ghost hold the primary track for
+            // seconds while the drone flew on.
+            let same_side = |b: &Blob| {
+                t.polarity.abs() < POLARITY_SETTLED
+                    || b.polarity == 0
+                    || (b.polarity as i32).signum() == t.polarity.signum()
+            };
             let gate = |b: &Blob| {
+                if !same_side(b) {
+                    return None;
+                }
                 let z = Vector2::new(b.u, b.v);
                 let d2 = t.kf.mahalanobis2(z);
                 let near = (z - t.kf.position()).norm() <= self.s.min_gate_px;
@@ -372,6 +402,7 @@ impl Tracker {
                 }
                 let prev_area = t.last_blob.area;
                 t.kf.update(Vector2::new(b.u, b.v));
+                t.polarity = (t.polarity + b.polarity as i32).clamp(-POLARITY_CAP, POLARITY_CAP);
                 t.hits += 1;
                 t.misses = 0;
                 let jump = (b.area / t.last_blob.area.max(1e-9)).ln().abs();
@@ -461,6 +492,7 @@ impl Tracker {
                 confirmed: self.s.confirm_hits <= 1,
                 area: b.area,
                 area_jitter: 0.0,
+                polarity: b.polarity as i32,
                 blob: Some(*b),
                 last_blob: *b,
                 probation: None,
@@ -484,8 +516,18 @@ impl Tracker {
         // the one that moved farthest wins (foliage and ghosts wobble in place, a flying
         // drone crosses the image).
         let size_of = |t: &Track| t.size.0.max(t.size.1).max(1.0);
+        // The UAV seen a moment ago was on one side of the background; a candidate on the
+        // other side is its ghost (the trail it leaves where the reference took it in looks
+        // like motion), until the memory fades and a drone that really changed sides may be
+        // taken again.
+        let uav_sign = self
+            .uav_polarity
+            .filter(|&(_, seen)| t_us - seen <= POLARITY_MEMORY_US)
+            .map(|(sign, _)| sign);
         let candidate = |t: &Track| {
-            t.confirmed
+            uav_sign.is_none_or(|sign| {
+                t.polarity.abs() >= POLARITY_SETTLED && t.polarity.signum() == sign
+            }) && t.confirmed
                 && t.hits >= s.primary_min_hits
                 && t.area_jitter <= s.primary_max_area_jitter
                 && t.travel >= s.primary_min_travel_px
@@ -523,6 +565,11 @@ impl Tracker {
             if self.primary.is_none() || (stale_primary && moving_now(id)) || outpaced(id) {
                 self.primary = Some(id);
                 self.stats.primaries += 1;
+            }
+        }
+        if let Some(p) = self.primary() {
+            if p.polarity.abs() >= POLARITY_SETTLED && p.blob.is_some() {
+                self.uav_polarity = Some((p.polarity.signum(), t_us));
             }
         }
         let t = self.primary()?;
@@ -608,6 +655,34 @@ mod tests {
         let obs = last.expect("the drone is reported");
         assert!((obs.v - 300.0).abs() < 1.0, "{obs:?}");
         assert_eq!(tr.stats().primaries, 2);
+    }
+
+    #[test]
+    fn the_drones_ghost_neither_continues_its_track_nor_becomes_primary() {
+        // A dark drone flies right, stops at k = 30, and the background takes it in there: a
+        // bright ghost appears at its place while the drone itself, on dark trees, goes
+        // unseen. Then a trail of ghosts "moves" right along where the drone went.
+        let s = TrackingSettings::default();
+        let run = |ghost_polarity: i8| {
+            let mut tr = Tracker::new(&s);
+            for k in 0..30 {
+                tr.update(k * DT, k as u64, &[drone_at(k)]);
+            }
+            let drone_id = tr.primary().expect("drone is primary").id;
+            let mut ghost_rows = 0;
+            for k in 30..120 {
+                let mut g = drone_at(30 + (k - 30) / 3);
+                g.polarity = ghost_polarity;
+                if let Some(o) = tr.update(k * DT, k as u64, &[g]) {
+                    assert!(o.track == drone_id || ghost_polarity < 0);
+                    ghost_rows += 1;
+                }
+            }
+            ghost_rows
+        };
+        assert_eq!(run(1), 0, "a bright ghost of a dark drone was reported");
+        // The same trail with the drone's own polarity is followed: the rule is what bites.
+        assert!(run(-1) > 60);
     }
 
     #[test]
