@@ -187,6 +187,9 @@ const MOTION_WINDOW_US: i64 = 2_000_000;
 /// dark trees) loses its track and is picked up again as a new one: a gap in the estimates,
 /// never a position from its ghost.
 const POLARITY_SETTLED: i32 = 3;
+/// A blob whose box spans this share of the track's smoothed box in both directions is the
+/// whole object, whatever its area.
+const WHOLE_BOX_SHARE: f64 = 0.8;
 /// Bound of a track's polarity sum.
 const POLARITY_CAP: i32 = 6;
 /// How long the UAV's polarity is remembered after the last primary that showed it, µs.
@@ -323,6 +326,15 @@ impl Tracker {
             // Not much larger than the smoothed or the last area (a drone closing in at 10 m
             // grows faster than the smoothing follows), not much smaller than the held one (a
             // fragment shrinking behind a post fails this; the fragments together pass).
+            // A blob as wide and as tall as the track's box is the whole drone even when its
+            // area fell fast: a quadcopter sinking through the camera's height turns its rotor
+            // discs edge-on and loses a third of its area in a quarter second; a fragment
+            // behind a post is narrower than the drone.
+            let whole = |b: &Blob| {
+                b.area <= self.s.area_ratio_max * t.area.max(t.last_blob.area)
+                    && b.w as f64 >= WHOLE_BOX_SHARE * t.size.0
+                    && b.h as f64 >= WHOLE_BOX_SHARE * t.size.1
+            };
             let plausible = |b: &Blob| {
                 b.area <= self.s.area_ratio_max * t.area.max(t.last_blob.area)
                     && b.area * self.s.area_ratio_max >= t.hold_area.max(t.area)
@@ -377,7 +389,7 @@ impl Tracker {
             options.sort_by(|a, b| a.2.total_cmp(&b.2));
             let chosen = options
                 .into_iter()
-                .find(|o| plausible(&o.1))
+                .find(|o| plausible(&o.1) || (o.0.len() == 1 && whole(&o.1)))
                 .map(|(g, b, _)| (g, b));
             if let Some((group, b)) = chosen {
                 for k in group {
@@ -683,6 +695,28 @@ mod tests {
         assert_eq!(run(1), 0, "a bright ghost of a dark drone was reported");
         // The same trail with the drone's own polarity is followed: the rule is what bites.
         assert!(run(-1) > 60);
+    }
+
+    #[test]
+    fn a_drone_whose_area_drops_fast_but_keeps_its_box_is_kept() {
+        // Sinking through the camera's height: the rotor discs turn edge-on and the area
+        // falls by 45 % in six frames while the blob stays as wide and tall.
+        let s = TrackingSettings::default();
+        let mut tr = Tracker::new(&s);
+        let with = |k: i64, area: f64| Blob {
+            area,
+            pixels: area as u32,
+            ..drone_at(k)
+        };
+        for k in 0..40 {
+            tr.update(k * DT, k as u64, &[with(k, 400.0)]);
+        }
+        let id = tr.primary().unwrap().id;
+        for k in 40..60 {
+            let area = 400.0 * (1.0 - 0.075 * (k - 39).min(6) as f64);
+            let o = tr.update(k * DT, k as u64, &[with(k, area)]);
+            assert_eq!(o.map(|o| o.track), Some(id), "frame {k}, area {area}");
+        }
     }
 
     #[test]
