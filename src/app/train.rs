@@ -14,7 +14,6 @@ use crate::regress::model_file::{ImageSize, ModelFile, Validation};
 use crate::regress::settings::SplitKind;
 use crate::regress::{fit, score, split, validation_split, RegressorKind, TrainData};
 use crate::session::{SessionInfo, SessionPaths};
-use crate::telemetry::attitude::attitude_from_tlog;
 use crate::telemetry::dataset::label_features;
 use crate::telemetry::labels::labels_from_tlog;
 
@@ -104,12 +103,7 @@ pub fn session_input(
     };
     let frames = read_features(&paths.features(), false)?;
     let (labels, report) = labels_from_tlog(&paths.telemetry(), &settings.labels, system, None)?;
-    let attitude = attitude_from_tlog(
-        &paths.telemetry(),
-        labels.stats.system_id,
-        settings.labels.max_gap_ms as i64 * 1000,
-    )?;
-    let (table, stats) = label_features(&frames, &labels.track, Some(&attitude), 0.0);
+    let (table, stats) = label_features(&frames, &labels.track, Some(&labels.attitude), 0.0);
     if table.rows.is_empty() {
         return Err(crate::Error::bad_input(
             paths.features(),

@@ -11,7 +11,6 @@ use crate::error::{Error, Result};
 use crate::features::{FeatureRow, FeatureTable};
 use crate::regress::model_file::ImageSize;
 use crate::telemetry::align::{estimate_offset, TrackPoint};
-use crate::telemetry::attitude::attitude_from_tlog;
 use crate::telemetry::dataset::label_features;
 use crate::telemetry::labels::labels_from_tlog;
 use crate::vision::capture::{quiet_opencv_logging, FileOptions, FileSource};
@@ -100,12 +99,7 @@ pub fn video_input(args: &TrainArgs, settings: &Settings) -> Result<TrainInput> 
             )
         }
     };
-    let attitude = attitude_from_tlog(
-        tlog,
-        labels.stats.system_id,
-        settings.labels.max_gap_ms as i64 * 1000,
-    )?;
-    let (table, stats) = label_features(&frames, &labels.track, Some(&attitude), offset);
+    let (table, stats) = label_features(&frames, &labels.track, Some(&labels.attitude), offset);
     if table.rows.is_empty() {
         return Err(Error::bad_input(
             video,

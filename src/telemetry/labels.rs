@@ -47,6 +47,8 @@ use super::tlog::{read_file, MavMessage, TlogRecord, TlogReport, TlogSlice};
 use crate::config::Check;
 use crate::error::Result;
 use crate::geo::{GeoOrigin, Geodetic, LocalNed};
+use crate::regress::Attitude;
+use crate::telemetry::attitude::AttitudeTrack;
 use mavlink::dialects::ardupilotmega::{MavCmd, MavResult};
 
 mod rules;
@@ -238,6 +240,8 @@ impl fmt::Display for LabelStats {
 pub struct Labels {
     /// The labels, in the site NED frame, interpolable.
     pub track: LabelTrack,
+    /// The same vehicle's attitude (its ATTITUDE messages), on the tlog's receive clock.
+    pub attitude: AttitudeTrack,
     /// What was accepted and rejected.
     pub stats: LabelStats,
 }
@@ -283,6 +287,8 @@ pub struct LabelExtractor {
     source_params: Vec<(u8, u8, bool)>,
     /// GPS_GLOBAL_ORIGIN: (sender, origin).
     origins: Vec<(u8, Geodetic)>,
+    /// ATTITUDE: (sender, receive time, attitude).
+    attitudes: Vec<(u8, i64, Attitude)>,
     /// Latest GPS_RAW_INT verdict per system (receive time, passes fix and accuracy) and the
     /// running count of samples that passed it, for [`LabelExtractor::provisional_accepted`].
     latest_gps: Vec<(u8, i64, bool)>,
@@ -307,6 +313,7 @@ impl LabelExtractor {
             set_acks: Vec::new(),
             source_params: Vec::new(),
             origins: Vec::new(),
+            attitudes: Vec::new(),
             latest_gps: Vec::new(),
             last_vision_t: i64::MIN / 4,
             provisional: 0,
@@ -397,6 +404,16 @@ impl LabelExtractor {
                         alt_mm: m.alt,
                     });
                     self.count_provisional(sys, t);
+                }
+            }
+            MavMessage::ATTITUDE(a) => {
+                let att = Attitude {
+                    roll: a.roll as f64,
+                    pitch: a.pitch as f64,
+                    yaw: a.yaw as f64,
+                };
+                if [att.roll, att.pitch, att.yaw].iter().all(|x| x.is_finite()) {
+                    self.attitudes.push((sys, t, att));
                 }
             }
             MavMessage::VISION_POSITION_ESTIMATE(_)

@@ -140,6 +140,35 @@ fn clean_rtk_flight_gives_every_sample_in_site_ned() {
 }
 
 #[test]
+fn the_vehicles_attitude_comes_with_its_labels_and_no_other_systems() {
+    let att = |t: i64, sys: u8, yaw: f32| {
+        rec(
+            t,
+            sys,
+            MavMessage::ATTITUDE(mavlink::dialects::ardupilotmega::ATTITUDE_DATA {
+                time_boot_ms: 0,
+                roll: 0.1,
+                pitch: -0.2,
+                yaw,
+                rollspeed: 0.0,
+                pitchspeed: 0.0,
+                yawspeed: 0.0,
+            }),
+        )
+    };
+    let mut records = flight(rtk, good_acc);
+    records.extend([
+        att(T0 + 1_000_000, 1, 0.5),
+        att(T0 + 1_100_000, 1, 0.7),
+        att(T0 + 1_050_000, 2, 3.0),
+    ]);
+    let labels = extract(&records, receive_settings()).unwrap();
+    assert_eq!(labels.attitude.len(), 2);
+    let mid = labels.attitude.at(T0 + 1_050_000).unwrap();
+    assert!((mid.yaw - 0.6).abs() < 1e-6, "{mid:?}");
+}
+
+#[test]
 fn provisional_count_follows_the_gnss_gate_live() {
     let fix = |s: f64| {
         if s < 10.0 {

@@ -7,6 +7,7 @@ use super::{
 };
 use crate::error::{Error, Result};
 use crate::geo::{GeoOrigin, Geodetic};
+use crate::telemetry::attitude::AttitudeTrack;
 use crate::telemetry::timebase::map_to_receive_clock;
 
 /// Far enough in the past to stand for "since before the log began", µs.
@@ -157,7 +158,19 @@ pub(super) fn finish(ex: LabelExtractor, place: &str, given: Option<GeoOrigin>) 
         origin_source,
         timebase_segments,
     };
-    Ok(Labels { track, stats })
+    let attitude = AttitudeTrack::new(
+        ex.attitudes
+            .iter()
+            .filter(|a| a.0 == system)
+            .map(|a| (a.1, a.2))
+            .collect(),
+        s.max_gap_ms as i64 * 1000,
+    );
+    Ok(Labels {
+        track,
+        attitude,
+        stats,
+    })
 }
 
 /// The vehicle: as asked, or the only system sending the source message.
