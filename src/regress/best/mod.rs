@@ -24,7 +24,7 @@ pub use cues::{CueKind, CueSet, RangeCue, PHI};
 use cues::{cue_estimates, fit_cue_set, fuse, ray, Ray, FOLDS};
 
 use super::gbdt::{Binned, Gbdt, GbdtParams, Growth};
-use super::geometric::calibrate;
+use super::geometric::{calibrate, CameraFit};
 use super::metrics::axis_metrics;
 use super::settings::BestSettings;
 use super::{FeatureName, Observation, TrainData};
@@ -171,7 +171,9 @@ impl BestModel {
         data: TrainData,
         holdout: Option<TrainData>,
     ) -> Result<Self> {
-        let mut model = Self::fit_geometry(s, features, data)?;
+        // One calibration for every cue set tried: the camera does not depend on them.
+        let camera = Self::calibrate_camera(data)?;
+        let mut model = Self::fit_geometry_on(s, features, data, &camera)?;
         if let Some(h) = &holdout {
             // Each bounding-box cue must earn its place on held-out time: the box's height
             // follows the rotor discs' foreshortening and the landing gear, and can describe
@@ -190,7 +192,7 @@ impl BestModel {
                     (&[FeatureName::H][..], "area, width"),
                     (&[FeatureName::W, FeatureName::H][..], "area"),
                 ] {
-                    let alt = Self::fit_geometry(s, &without(drop), data)?;
+                    let alt = Self::fit_geometry_on(s, &without(drop), data, &camera)?;
                     let mad = alt.holdout_mad(h);
                     scored.push((mad, name));
                     if mad <= best_mad {
@@ -249,11 +251,26 @@ impl BestModel {
     }
 
     fn fit_geometry(s: &BestSettings, features: &[FeatureName], data: TrainData) -> Result<Self> {
+        let fit = Self::calibrate_camera(data)?;
+        Self::fit_geometry_on(s, features, data, &fit)
+    }
+
+    /// The camera self-calibrated from `data`'s pixel ↔ position pairs.
+    fn calibrate_camera(data: TrainData) -> Result<CameraFit> {
         let uv: Vec<Vector2<f64>> = data.obs.iter().map(|o| Vector2::new(o.u, o.v)).collect();
         let (w, h) = data.image.unwrap_or((0, 0));
-        let fit = calibrate(&uv, data.labels, w, h)
-            .map_err(|e| Error::bad_input("training data", format!("best: {e}")))?;
-        let camera = fit.camera;
+        calibrate(&uv, data.labels, w, h)
+            .map_err(|e| Error::bad_input("training data", format!("best: {e}")))
+    }
+
+    /// Range cues and prior on `data` seen through the camera `fit` calibrated from it.
+    fn fit_geometry_on(
+        s: &BestSettings,
+        features: &[FeatureName],
+        data: TrainData,
+        fit: &CameraFit,
+    ) -> Result<Self> {
+        let camera = fit.camera.clone();
         let f = (camera.fx() * camera.fy()).sqrt();
         let kinv = camera
             .k
