@@ -193,20 +193,21 @@ pub fn read_features(path: &Path, require_labels: bool) -> Result<FeatureTable> 
                 area,
                 w: opt(cw, "w")?,
                 h: opt(ch, "h")?,
-                att: match att_cols {
-                    [Some(r), Some(p), Some(y)] => {
-                        match (
-                            opt(Some(r), "roll")?,
-                            opt(Some(p), "pitch")?,
-                            opt(Some(y), "yaw")?,
-                        ) {
-                            (Some(roll), Some(pitch), Some(yaw)) => {
-                                Some(Attitude { roll, pitch, yaw })
-                            }
-                            _ => None,
-                        }
+                att: match [
+                    opt(att_cols[0], "roll")?,
+                    opt(att_cols[1], "pitch")?,
+                    opt(att_cols[2], "yaw")?,
+                ] {
+                    [Some(roll), Some(pitch), Some(yaw)] => Some(Attitude { roll, pitch, yaw }),
+                    [None, None, None] => None,
+                    _ => {
+                        return Err(Error::bad_input(
+                            path,
+                            format!(
+                                "line {line}: roll, pitch and yaw must be all set or all empty"
+                            ),
+                        ))
                     }
-                    _ => None,
                 },
             },
             track: opt(ctrack, "track")?.map(|x| x as u64),
@@ -454,6 +455,13 @@ mod tests {
         let (_d, p) = write("t,frame,u,v,area,roll,yaw\n0,0,1,2,3,0,0\n");
         let e = read_features(&p, false).unwrap_err().to_string();
         assert!(e.contains("roll, pitch, yaw"), "{e}");
+
+        let (_d, p) = write("t,frame,u,v,area,roll,pitch,yaw\n0,0,1,2,3,0,,0\n");
+        let e = read_features(&p, false).unwrap_err().to_string();
+        assert!(
+            e.contains("f.csv") && e.contains("line 2: roll, pitch and yaw"),
+            "{e}"
+        );
     }
 
     #[test]
