@@ -329,15 +329,14 @@ impl Tracker {
             // A blob as wide and as tall as the track's box is the whole drone even when its
             // area fell fast: a quadcopter sinking through the camera's height turns its rotor
             // discs edge-on and loses a third of its area in a quarter second; a fragment
-            // behind a post is narrower than the drone.
-            let whole = |b: &Blob| {
-                b.area <= self.s.area_ratio_max * t.area.max(t.last_blob.area)
-                    && b.w as f64 >= WHOLE_BOX_SHARE * t.size.0
-                    && b.h as f64 >= WHOLE_BOX_SHARE * t.size.1
-            };
-            let plausible = |b: &Blob| {
-                b.area <= self.s.area_ratio_max * t.area.max(t.last_blob.area)
-                    && b.area * self.s.area_ratio_max >= t.hold_area.max(t.area)
+            // behind a post is narrower than the drone. (Single blobs only: a merged group's
+            // box can span the drone and whatever sits next to it.)
+            let plausible = |b: &Blob, single: bool| {
+                let not_grown = b.area <= self.s.area_ratio_max * t.area.max(t.last_blob.area);
+                let not_shrunk = b.area * self.s.area_ratio_max >= t.hold_area.max(t.area);
+                let whole = b.w as f64 >= WHOLE_BOX_SHARE * t.size.0
+                    && b.h as f64 >= WHOLE_BOX_SHARE * t.size.1;
+                not_grown && (not_shrunk || single && whole)
             };
             // A drone does not change sides of the background from one frame to the next;
             // its ghost does. Where the background reference took in the drone (a hover,
@@ -389,7 +388,7 @@ impl Tracker {
             options.sort_by(|a, b| a.2.total_cmp(&b.2));
             let chosen = options
                 .into_iter()
-                .find(|o| plausible(&o.1) || (o.0.len() == 1 && whole(&o.1)))
+                .find(|o| plausible(&o.1, o.0.len() == 1))
                 .map(|(g, b, _)| (g, b));
             if let Some((group, b)) = chosen {
                 for k in group {
