@@ -105,6 +105,21 @@ pub enum Segment {
         #[serde(default)]
         yaw_deg: Option<f64>,
     },
+    /// Fly through the points in order without stopping at the inner ones (corners flown at
+    /// the speed the acceleration budget allows, as on a survey), and stop at the last.
+    Route {
+        #[serde(default)]
+        name: Option<String>,
+        #[serde(default)]
+        phase: Option<Phase>,
+        /// The points, site NED metres.
+        points_ned_m: Vec<[f64; 3]>,
+        /// Cruise speed, m/s (default: the flight's limit).
+        #[serde(default)]
+        speed_mps: Option<f64>,
+        #[serde(default)]
+        yaw_deg: Option<f64>,
+    },
     /// Hold position.
     Hover {
         #[serde(default)]
@@ -196,6 +211,7 @@ impl Segment {
     pub fn name(&self) -> Option<&str> {
         match self {
             Segment::Goto { name, .. }
+            | Segment::Route { name, .. }
             | Segment::Hover { name, .. }
             | Segment::Survey { name, .. }
             | Segment::Landing { name, .. } => name.as_deref(),
@@ -206,6 +222,7 @@ impl Segment {
     pub fn kind(&self) -> &'static str {
         match self {
             Segment::Goto { .. } => "goto",
+            Segment::Route { .. } => "route",
             Segment::Hover { .. } => "hover",
             Segment::Survey { .. } => "survey",
             Segment::Landing { .. } => "landing",
@@ -215,7 +232,9 @@ impl Segment {
     /// What `sim` uses the segment for.
     pub fn phase(&self) -> Phase {
         let (explicit, default) = match self {
-            Segment::Goto { phase, .. } | Segment::Hover { phase, .. } => (phase, Phase::Transit),
+            Segment::Goto { phase, .. }
+            | Segment::Route { phase, .. }
+            | Segment::Hover { phase, .. } => (phase, Phase::Transit),
             Segment::Survey { phase, .. } => (phase, Phase::Collect),
             Segment::Landing { phase, .. } => (phase, Phase::Approach),
         };
@@ -266,6 +285,23 @@ pub fn validate_flight(f: &FlightSection, c: &Check) -> Result<Trajectory> {
                 ..
             } => {
                 finite3(&key("to_ned_m"), to_ned_m)?;
+                if let Some(v) = speed_mps {
+                    speed("speed_mps", *v)?;
+                }
+                yaw(yaw_deg)?;
+            }
+            Segment::Route {
+                points_ned_m,
+                speed_mps,
+                yaw_deg,
+                ..
+            } => {
+                if points_ned_m.is_empty() {
+                    return Err(c.fail(&key("points_ned_m"), "needs at least one point"));
+                }
+                for (j, p) in points_ned_m.iter().enumerate() {
+                    finite3(&key(&format!("points_ned_m[{j}]")), p)?;
+                }
                 if let Some(v) = speed_mps {
                     speed("speed_mps", *v)?;
                 }

@@ -87,6 +87,23 @@ pub(super) fn plan_once(
                     yaw: yaw_mode(yaw_deg),
                 }]);
             }
+            Segment::Route {
+                points_ned_m,
+                speed_mps,
+                yaw_deg,
+                ..
+            } => {
+                let cruise = speed_mps.unwrap_or(limits.max_speed_mps);
+                let wps: Vec<Waypoint> = points_ned_m
+                    .iter()
+                    .map(|p| Waypoint {
+                        to: Vector3::from(*p),
+                        cruise,
+                        yaw: yaw_mode(yaw_deg),
+                    })
+                    .collect();
+                pl.run(&wps);
+            }
             Segment::Hover {
                 duration_s,
                 yaw_deg,

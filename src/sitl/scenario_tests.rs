@@ -44,7 +44,7 @@ fn embedded_scenarios_load_and_fit_the_time_budget() {
         assert!(collect[0].1 <= o.start_s);
         let d = traj.duration_s();
         match *name {
-            "default" => assert!((55.0..=95.0).contains(&d), "default flies {d:.1} s"),
+            "default" => assert!((55.0..=110.0).contains(&d), "default flies {d:.1} s"),
             "short" => assert!((5.0..=45.0).contains(&d), "short flies {d:.1} s"),
             _ => {}
         }
@@ -170,6 +170,19 @@ fn bad_values_name_the_key() {
         (
             short_with(|t| t.replace("max_accel_mps2 = 5.0", "max_accel_mps2 = -1.0")),
             "flight.max_accel_mps2",
+        ),
+        (
+            default_with(|t| t.replace("[15.0, 7.0, -3.5]", "[15.0, nan, -3.5]")),
+            "flight.segment[2].points_ned_m[1]",
+        ),
+        (
+            default_with(|t| {
+                t.replace(
+                    "points_ned_m = [[38.0, 14.0, -11.0], [15.0, 7.0, -3.5], [22.0, -6.0, -7.0]]",
+                    "points_ned_m = []",
+                )
+            }),
+            "flight.segment[2].points_ned_m",
         ),
         (
             short_with(|t| t.replace("name = \"collect_2\"", "name = \"collect_1\"")),

@@ -374,3 +374,47 @@ fn wrap_pi_range() {
         assert!((turns - turns.round()).abs() < 1e-9, "{a} -> {w}");
     }
 }
+
+#[test]
+fn a_route_passes_its_inner_points_without_stopping_and_stops_at_the_last() {
+    let points = vec![[20.0, 0.0, -6.0], [20.0, 20.0, -6.0], [0.0, 20.0, -3.0]];
+    let route = Segment::Route {
+        name: Some("rehearsal".into()),
+        phase: None,
+        points_ned_m: points.clone(),
+        speed_mps: Some(5.0),
+        yaw_deg: None,
+    };
+    let t = Trajectory::plan(&flight(vec![goto([0.0, 0.0, -6.0], None), route]));
+    let span = t.span_named("rehearsal").unwrap();
+    let s = samples(&t, 0.01);
+    let in_route: Vec<&TruthState> = s
+        .iter()
+        .filter(|x| x.t_s > span.start_s + 0.5 && x.t_s < span.end_s)
+        .collect();
+    // Near each inner point the drone is still moving (the corner is flown, not stopped at).
+    for p in &points[..2] {
+        let p = Vector3::from(*p);
+        let nearest = in_route
+            .iter()
+            .min_by(|a, b| {
+                let da = (a.position_ned_m - p).norm();
+                let db = (b.position_ned_m - p).norm();
+                da.total_cmp(&db)
+            })
+            .unwrap();
+        assert!(
+            (nearest.position_ned_m - p).norm() < 3.0,
+            "{p:?} not passed"
+        );
+        assert!(nearest.velocity_ned_mps.norm() > 1.0, "stopped at {p:?}");
+    }
+    let peak = in_route
+        .iter()
+        .map(|x| x.velocity_ned_mps.xy().norm())
+        .fold(0.0, f64::max);
+    assert!(peak <= 5.0 + 1e-6 && peak > 4.0, "cruise {peak}");
+    let end = t.sample(t.duration_s());
+    assert!((end.position_ned_m - Vector3::from(points[2])).norm() < 1e-6);
+    assert!(end.velocity_ned_mps.norm() < 1e-9);
+}
