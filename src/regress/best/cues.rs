@@ -339,14 +339,62 @@ pub(super) fn least_squares<const P: usize>(rows: &[[f64; P]], y: &[f64], ridge:
     out
 }
 
-/// Generalised least squares fusion of the cues' ln-range estimates with correlation
-/// `corr` (3×3 row-major): returns (ln range, its variance).
+/// χ² (99 %) above which cues that measured the same range are called inconsistent, by
+/// degrees of freedom (cues present − 1).
+const CONSISTENT_CHI2: [f64; 2] = [6.63, 9.21];
+
+/// Fusion of the cues' ln-range estimates with correlation `corr` (3×3 row-major): returns
+/// (ln range, its variance).
+///
+/// Generalised least squares, made robust to one bad cue: when the cues disagree beyond
+/// their noise (χ² over [`CONSISTENT_CHI2`]) one of them did not see the drone's true size —
+/// typically the area, when part of a dark drone merges into the tree line behind it or a
+/// shadow joins the blob, while the box still spans the whole drone. With three cues the
+/// one whose removal leaves the other two most consistent is dropped; with two there is no
+/// telling which is wrong. Either way the variance grows by the remaining χ² per degree of
+/// freedom (when above 1), so the autopilot and the smoother see the disagreement.
 pub(super) fn fuse(
     est: &[f64; 3],
     sd: &[f64; 3],
     present: &[bool; 3],
     corr: &[f64; 9],
 ) -> (f64, f64) {
+    let first = present.iter().position(|&p| p).unwrap_or(0);
+    let Some((mut t, mut var, mut chi2)) = gls(est, sd, present, corr) else {
+        return (est[first], sd[first] * sd[first]);
+    };
+    let mut used = *present;
+    let n = present.iter().filter(|&&p| p).count();
+    if n == 3 && chi2 > CONSISTENT_CHI2[1] {
+        let mut best: Option<([bool; 3], f64, f64, f64)> = None;
+        for k in 0..3 {
+            let mut keep = *present;
+            keep[k] = false;
+            if let Some((tk, vk, ck)) = gls(est, sd, &keep, corr) {
+                if best.as_ref().is_none_or(|b| ck < b.3) {
+                    best = Some((keep, tk, vk, ck));
+                }
+            }
+        }
+        if let Some((keep, tk, vk, ck)) = best {
+            (used, t, var, chi2) = (keep, tk, vk, ck);
+        }
+    }
+    let dof = used.iter().filter(|&&p| p).count().saturating_sub(1);
+    if dof > 0 {
+        var *= (chi2 / dof as f64).max(1.0);
+    }
+    (t, var)
+}
+
+/// Generalised least squares over the cues in `present`: (ln range, variance, χ² of the
+/// cues about it), None when their covariance is singular.
+fn gls(
+    est: &[f64; 3],
+    sd: &[f64; 3],
+    present: &[bool; 3],
+    corr: &[f64; 9],
+) -> Option<(f64, f64, f64)> {
     let mut cov = Matrix3::zeros();
     for a in 0..3 {
         for b in 0..3 {
@@ -360,20 +408,20 @@ pub(super) fn fuse(
             cov[(a, b)] = rho * sd[a] * sd[b];
         }
     }
-    let first = present.iter().position(|&p| p).unwrap_or(0);
-    if let Some(inv) = cov.try_inverse() {
-        let w = inv * Vector3::repeat(1.0);
-        let total = w.sum();
-        if total > 0.0 && total.is_finite() {
-            let t = (0..3)
-                .filter(|&k| present[k])
-                .map(|k| w[k] * est[k])
-                .sum::<f64>()
-                / total;
-            return (t, 1.0 / total);
-        }
+    let inv = cov.try_inverse()?;
+    // Absent cues carry no weight: zero their rows and columns of the information matrix.
+    let mask = Vector3::from_fn(|k, _| if present[k] { 1.0 } else { 0.0 });
+    let info = inv.component_mul(&(mask * mask.transpose()));
+    let w = info * Vector3::repeat(1.0);
+    let total = w.sum();
+    if !(total > 0.0 && total.is_finite()) {
+        return None;
     }
-    (est[first], sd[first] * sd[first])
+    let e = Vector3::from_fn(|k, _| if present[k] { est[k] } else { 0.0 });
+    let t = w.dot(&e) / total;
+    let r = (e - Vector3::repeat(t)).component_mul(&mask);
+    let chi2 = (r.transpose() * info * r)[(0, 0)].max(0.0);
+    Some((t, 1.0 / total, chi2))
 }
 
 /// Fit var = s₀ + s₁/m² to squared residuals `e2` by non-negative least squares.
@@ -395,4 +443,57 @@ pub(super) fn noise_model(e2: &[f64], m: &[f64]) -> [f64; 2] {
         };
     }
     [c[0].max(1e-14), c[1].max(0.0)]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Area, width, height with σ 0.03, 0.06, 0.2 in ln range and mild correlation.
+    const SD: [f64; 3] = [0.03, 0.06, 0.2];
+    const CORR: [f64; 9] = [1.0, 0.3, 0.1, 0.3, 1.0, 0.1, 0.1, 0.1, 1.0];
+
+    #[test]
+    fn consistent_cues_are_fused_by_their_weights() {
+        let est = [3.00, 3.02, 2.95];
+        let (t, var) = fuse(&est, &SD, &[true; 3], &CORR);
+        assert!((t - 3.0).abs() < 0.01, "{t}");
+        // Tighter than the best cue alone, not inflated.
+        assert!(var < SD[0] * SD[0], "{var}");
+        let (plain, plain_var, chi2) = gls(&est, &SD, &[true; 3], &CORR).unwrap();
+        assert!(chi2 < CONSISTENT_CHI2[1]);
+        assert_eq!((t, var), (plain, plain_var));
+    }
+
+    #[test]
+    fn an_area_that_lost_part_of_the_drone_is_outvoted() {
+        // Width and height agree on ln D = 3.0; the area says 20 % farther (a quarter of
+        // the silhouette merged into the background), 6σ of its own noise.
+        let est = [3.18, 3.0, 3.02];
+        let (t, var) = fuse(&est, &SD, &[true; 3], &CORR);
+        assert!(
+            (t - 3.0).abs() < 0.03,
+            "fused {t}, the area was not dropped"
+        );
+        let (with_area, _, _) = gls(&est, &SD, &[true; 3], &CORR).unwrap();
+        assert!(with_area > 3.1, "plain GLS follows the area: {with_area}");
+        assert!(var.sqrt() < 0.1, "{var}");
+    }
+
+    #[test]
+    fn two_cues_in_conflict_widen_the_variance() {
+        let present = [true, true, false];
+        let (_, tight) = fuse(&[3.0, 3.01, 0.0], &SD, &present, &CORR);
+        let (t, wide) = fuse(&[3.18, 3.0, 0.0], &SD, &present, &CORR);
+        assert!(t > 3.1, "no telling which is wrong: the weights stay: {t}");
+        assert!(wide > 4.0 * tight, "{wide} vs {tight}");
+    }
+
+    #[test]
+    fn a_single_cue_is_its_own_estimate() {
+        let present = [false, true, false];
+        let (t, var) = fuse(&[0.0, 2.5, 0.0], &SD, &present, &CORR);
+        assert!((t - 2.5).abs() < 1e-12);
+        assert!((var - SD[1] * SD[1]).abs() < 1e-12);
+    }
 }

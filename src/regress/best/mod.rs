@@ -6,7 +6,8 @@
 //!    with a learned view-dependent size factor and noise model — on the view in the drone's
 //!    body frame when the rows carry the vehicle's attitude, with a second cue set on the NED
 //!    view alone for frames whose attitude is unknown. The cues are fused by generalised
-//!    least squares in ln D with their measured correlation.
+//!    least squares in ln D with their measured correlation; a cue that disagrees with the
+//!    other two beyond its noise is left out, and disagreement widens the variance.
 //! 3. A soft prior on the training flight volume weights the range along the ray; the
 //!    estimate is the posterior median. This is what a regressor trained on the same volume
 //!    learns implicitly, made explicit with a handful of parameters, so it needs little data.
