@@ -338,12 +338,12 @@ fn model_files_round_trip_and_refuse_other_versions() {
     assert_eq!(back.model.predict(&probe), file.model.predict(&probe));
 
     let text = std::fs::read_to_string(&p).unwrap();
-    let other = text.replacen("\"format_version\":2", "\"format_version\":3", 1);
+    let other = text.replacen("\"format_version\":3", "\"format_version\":2", 1);
     let e = ModelFile::from_json(&other, Path::new("m.json"))
         .unwrap_err()
         .to_string();
     assert!(
-        e.contains("m.json: field `format_version`: 3 is not supported"),
+        e.contains("m.json: field `format_version`: 2 is not supported"),
         "{e}"
     );
     let other = text.replacen("\"features\":[\"u\"", "\"features\":[\"speed\"", 1);

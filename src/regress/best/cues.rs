@@ -51,6 +51,14 @@ impl CueKind {
         (m > 0.0 && m.is_finite()).then_some(m)
     }
 
+    /// 1 / the blob's linear size in pixels for measurement `m` (√area, width or height).
+    pub(super) fn inverse_size(self, m: f64) -> f64 {
+        match self {
+            CueKind::Area => 1.0 / m.sqrt(),
+            CueKind::Width | CueKind::Height => 1.0 / m,
+        }
+    }
+
     pub(super) fn slot(self) -> usize {
         self as usize
     }
@@ -94,6 +102,9 @@ pub struct RangeCue {
     pub kind: CueKind,
     /// ln of the size factor, linear in φ(view) (see [`PHI`]); unused terms are zero.
     pub beta: [f64; PHI],
+    /// Segmentation bias: ln(measured / true size) = `size_bias` / s, with s the blob's
+    /// linear size in pixels (√area, width or height); zero when the cue did not earn it.
+    pub size_bias: f64,
     /// Noise model of ln(measurement): variance = noise[0] + noise[1] / m².
     pub noise: [f64; 2],
 }
@@ -194,12 +205,14 @@ pub(super) fn fit_cue_set(
     for &kind in kinds {
         let p = kind.exponent();
         let (mut rows, mut y, mut ms, mut idx) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut inv_size = Vec::new();
         for (i, (o, r)) in obs.iter().zip(rays).enumerate() {
             if attitude && o.att.is_none() {
                 continue;
             }
             if let Some(m) = kind.measure(o) {
                 rows.push(r.phi);
+                inv_size.push(kind.inverse_size(m));
                 y.push(m.ln() - r.base[kind.slot()].ln() + p * ln_d[i]);
                 ms.push(m);
                 idx.push(i);
@@ -209,7 +222,7 @@ pub(super) fn fit_cue_set(
             continue;
         }
         let fold: Vec<usize> = idx.iter().map(|&i| folds[i]).collect();
-        let (beta, e) = fit_cue_beta(&rows, &y, &fold, &bases);
+        let (beta, size_bias, e) = fit_cue_beta(&rows, &inv_size, &y, &fold, &bases);
         // Squared residuals clipped at 2.5 robust σ: the fusion's weights must describe the
         // bulk of a cue's errors, not the few frames where the tracker's box also held a
         // shadow, a ghost or the bird (a width cue with such tails would otherwise be
@@ -221,7 +234,12 @@ pub(super) fn fit_cue_set(
         for ((&i, &ei), &m) in idx.iter().zip(&e).zip(&ms) {
             z[i][kind.slot()] = ei / (noise[0] + noise[1] / (m * m)).sqrt();
         }
-        cues.push(RangeCue { kind, beta, noise });
+        cues.push(RangeCue {
+            kind,
+            beta,
+            size_bias,
+            noise,
+        });
     }
     if cues.is_empty() {
         return None;
@@ -251,49 +269,76 @@ pub(super) fn fit_cue_set(
     Some(CueSet { cues, corr })
 }
 
-/// Fit a cue's β with the basis among `bases` that predicts held-out time best. Returns β
-/// and the out-of-fold residuals (what the noise model and the cue correlations are fitted
-/// to).
+/// Fit a cue's β with the basis among `bases` that predicts held-out time best, then the
+/// segmentation-bias term (on `inv_size`, 1 / the blob's linear size in pixels) if it lowers
+/// the held-out error too. Returns β, the bias coefficient and the out-of-fold residuals
+/// (what the noise model and the cue correlations are fitted to).
+///
+/// Why a size term: thresholding and merging give a blob a rim of roughly constant width, so
+/// small blobs measure too big — on the rendered default flight the area is +5 % at 40–90 px
+/// and +1 % above 300 px. Without the term the constant averages over the training's blob
+/// sizes, and a landing that starts far away (small blobs) reads its range a few per cent
+/// short.
 fn fit_cue_beta(
     rows: &[[f64; PHI]],
+    inv_size: &[f64],
     y: &[f64],
     fold: &[usize],
     bases: &[&[usize]],
-) -> ([f64; PHI], Vec<f64>) {
-    let fit_on = |basis: &[usize], keep: &dyn Fn(usize) -> bool| -> [f64; PHI] {
+) -> ([f64; PHI], f64, Vec<f64>) {
+    const P: usize = PHI + 1;
+    let design = |i: usize, basis: &[usize], with_size: bool| -> [f64; P] {
+        let mut x = [0.0; P];
+        for &k in basis {
+            x[k] = rows[i][k];
+        }
+        if with_size {
+            x[PHI] = inv_size[i];
+        }
+        x
+    };
+    let fit_on = |basis: &[usize], with_size: bool, keep: &dyn Fn(usize) -> bool| -> [f64; P] {
         let (mut xs, mut ys) = (Vec::new(), Vec::new());
-        for (i, r) in rows.iter().enumerate().filter(|(i, _)| keep(*i)) {
-            let mut x = [0.0; PHI];
-            for &k in basis {
-                x[k] = r[k];
-            }
-            xs.push(x);
+        for i in (0..rows.len()).filter(|&i| keep(i)) {
+            xs.push(design(i, basis, with_size));
             ys.push(y[i]);
         }
-        let b = least_squares::<PHI>(&xs, &ys, 1e-9);
-        let mut out = [0.0; PHI];
-        for &k in basis {
-            out[k] = b[k];
-        }
-        out
+        least_squares::<P>(&xs, &ys, 1e-9)
     };
-    let mut best: Option<(f64, &[usize], Vec<f64>)> = None;
-    for &basis in bases {
+    let held_out = |basis: &[usize], with_size: bool| -> (f64, Vec<f64>) {
         let mut oof = vec![0.0; rows.len()];
         for f in 0..FOLDS {
-            let beta = fit_on(basis, &|i| fold[i] != f);
+            let b = fit_on(basis, with_size, &|i| fold[i] != f);
             for i in (0..rows.len()).filter(|&i| fold[i] == f) {
-                oof[i] = y[i] - dot(&beta, &rows[i]);
+                let x = design(i, basis, with_size);
+                oof[i] = y[i] - x.iter().zip(&b).map(|(a, c)| a * c).sum::<f64>();
             }
         }
         let mse = oof.iter().map(|e| e * e).sum::<f64>() / oof.len().max(1) as f64;
+        (mse, oof)
+    };
+    let mut best: Option<(f64, &[usize], Vec<f64>)> = None;
+    for &basis in bases {
+        let (mse, oof) = held_out(basis, false);
         // A richer basis must earn its terms: at least 2 % lower held-out error.
         if best.as_ref().is_none_or(|(b, _, _)| mse < 0.98 * b) {
             best = Some((mse, basis, oof));
         }
     }
-    let (_, basis, oof) = best.expect("at least one basis");
-    (fit_on(basis, &|_| true), oof)
+    let (mse, basis, oof) = best.expect("at least one basis");
+    // So must the size term, on top of the chosen basis.
+    let (mse_sized, oof_sized) = held_out(basis, true);
+    let (with_size, oof) = if mse_sized < 0.98 * mse {
+        (true, oof_sized)
+    } else {
+        (false, oof)
+    };
+    let b = fit_on(basis, with_size, &|_| true);
+    let mut beta = [0.0; PHI];
+    for &k in basis {
+        beta[k] = b[k];
+    }
+    (beta, if with_size { b[PHI] } else { 0.0 }, oof)
 }
 
 /// Per-cue ln-range estimates (ln m), their standard deviations, and which cues measured.
@@ -309,7 +354,8 @@ pub(super) fn cue_estimates(
         if let Some(m) = cue.kind.measure(o) {
             let p = cue.kind.exponent();
             let k = cue.kind.slot();
-            est[k] = (r.base[k].ln() + dot(&cue.beta, &r.phi) - m.ln()) / p;
+            let bias = cue.size_bias * cue.kind.inverse_size(m);
+            est[k] = (r.base[k].ln() + dot(&cue.beta, &r.phi) + bias - m.ln()) / p;
             sd[k] = (cue.noise[0] + cue.noise[1] / (m * m)).sqrt() / p;
             present[k] = true;
         }
@@ -487,6 +533,34 @@ mod tests {
         let (t, wide) = fuse(&[3.18, 3.0, 0.0], &SD, &present, &CORR);
         assert!(t > 3.1, "no telling which is wrong: the weights stay: {t}");
         assert!(wide > 4.0 * tight, "{wide} vs {tight}");
+    }
+
+    /// Rows of a constant-view cue whose blobs of linear size s px measure `rim` / s too big
+    /// in ln, with ±0.02 of deterministic scatter.
+    fn sized_rows(rim: f64) -> (Vec<[f64; PHI]>, Vec<f64>, Vec<f64>, Vec<usize>) {
+        let n = 400;
+        let mut phi = [0.0; PHI];
+        phi[0] = 1.0;
+        let inv: Vec<f64> = (0..n)
+            .map(|i| 1.0 / (5.0 + (i * 37 % 100) as f64))
+            .collect();
+        let y: Vec<f64> = (0..n)
+            .map(|i| 0.3 + rim * inv[i] + 0.02 * ((i * 7919 % 101) as f64 / 50.0 - 1.0))
+            .collect();
+        let folds = (0..n).map(|i| i * FOLDS / n).collect();
+        (vec![phi; n], inv, y, folds)
+    }
+
+    #[test]
+    fn small_blobs_measuring_big_earn_a_size_term() {
+        let (rows, inv, y, folds) = sized_rows(0.5);
+        let (beta, size_bias, _) = fit_cue_beta(&rows, &inv, &y, &folds, &BASES);
+        assert!((size_bias - 0.5).abs() < 0.05, "{size_bias}");
+        assert!((beta[0] - 0.3).abs() < 0.01, "{beta:?}");
+        // Without a rim the term does not pay for itself on held-out time.
+        let (rows, inv, y, folds) = sized_rows(0.0);
+        let (_, size_bias, _) = fit_cue_beta(&rows, &inv, &y, &folds, &BASES);
+        assert_eq!(size_bias, 0.0);
     }
 
     #[test]

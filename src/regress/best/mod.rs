@@ -495,9 +495,12 @@ impl BestModel {
     /// Predict site NED (m) and the uncalibrated per-axis σ shape (m).
     pub fn predict(&self, o: &Observation) -> (Vector3<f64>, Vector3<f64>) {
         let g = self.predict_geometry(o);
+        // The trees learned on the inputs of the cue set the training rows used; a frame that
+        // falls back to the NED-view cues (no ATTITUDE) feeds them another distribution.
+        let fallback = self.attitude_cues.is_some() && o.att.is_none();
         let range = match &self.residual {
-            None => g.range,
-            Some(corr) => g.range * corr.predict(g.inputs()).exp(),
+            Some(corr) if !fallback => g.range * corr.predict(g.inputs()).exp(),
+            _ => g.range,
         };
         (self.camera.centre + g.dir * range, g.sigma)
     }
