@@ -32,6 +32,10 @@ use crate::geo::Geodetic;
 pub const EMBEDDED: &[(&str, &str)] = &[
     ("default", include_str!("../../sitl/scenarios/default.toml")),
     ("short", include_str!("../../sitl/scenarios/short.toml")),
+    (
+        "northwest",
+        include_str!("../../sitl/scenarios/northwest.toml"),
+    ),
 ];
 
 /// One simulated test flight.

@@ -44,7 +44,9 @@ fn embedded_scenarios_load_and_fit_the_time_budget() {
         assert!(collect[0].1 <= o.start_s);
         let d = traj.duration_s();
         match *name {
-            "default" => assert!((55.0..=110.0).contains(&d), "default flies {d:.1} s"),
+            "default" | "northwest" => {
+                assert!((55.0..=110.0).contains(&d), "{name} flies {d:.1} s")
+            }
             "short" => assert!((5.0..=45.0).contains(&d), "short flies {d:.1} s"),
             _ => {}
         }
