@@ -1,5 +1,6 @@
 //! The regression commands end to end: the real binary on real files, bad inputs included.
 
+use groundcam::regress::model_file::FORMAT_VERSION;
 use std::path::Path;
 use std::process::{Command, Output};
 
@@ -67,7 +68,7 @@ fn synth_train_eval_round_trip() {
     );
     let file: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&model).unwrap()).unwrap();
-    assert_eq!(file["format_version"], 2);
+    assert_eq!(file["format_version"], FORMAT_VERSION);
     assert_eq!(file["regressor"], "best");
     assert_eq!(file["features"], serde_json::json!(["u", "v", "area"]));
     assert_eq!(file["image"]["width"], 1440);
@@ -187,11 +188,13 @@ fn bad_models_outputs_and_configs_exit_2_with_one_line() {
     let text = std::fs::read_to_string(&model).unwrap();
 
     let v2 = dir.path().join("v2.json");
-    std::fs::write(
-        &v2,
-        text.replacen("\"format_version\":2", "\"format_version\":7", 1),
-    )
-    .unwrap();
+    let other = text.replacen(
+        &format!("\"format_version\":{FORMAT_VERSION}"),
+        "\"format_version\":7",
+        1,
+    );
+    assert_ne!(other, text, "the version field was not found");
+    std::fs::write(&v2, other).unwrap();
     fails_with(
         &groundcam(&["eval", "--model", v2.to_str().unwrap(), "--features", &data]),
         &["v2.json", "format_version", "7 is not supported"],

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use super::model_file::{ImageSize, ModelFile, Validation};
+use super::model_file::{ImageSize, ModelFile, Validation, FORMAT_VERSION};
 use super::settings::{RegressionSettings, TrainingSettings};
 use super::*;
 use crate::synth::{synthesise, DroneShape, Noise, SynthSpec};
@@ -338,12 +338,20 @@ fn model_files_round_trip_and_refuse_other_versions() {
     assert_eq!(back.model.predict(&probe), file.model.predict(&probe));
 
     let text = std::fs::read_to_string(&p).unwrap();
-    let other = text.replacen("\"format_version\":3", "\"format_version\":2", 1);
+    let old = FORMAT_VERSION - 1;
+    let other = text.replacen(
+        &format!("\"format_version\":{FORMAT_VERSION}"),
+        &format!("\"format_version\":{old}"),
+        1,
+    );
+    assert_ne!(other, text, "the version field was not found");
     let e = ModelFile::from_json(&other, Path::new("m.json"))
         .unwrap_err()
         .to_string();
     assert!(
-        e.contains("m.json: field `format_version`: 2 is not supported"),
+        e.contains(&format!(
+            "m.json: field `format_version`: {old} is not supported"
+        )),
         "{e}"
     );
     let other = text.replacen("\"features\":[\"u\"", "\"features\":[\"speed\"", 1);
