@@ -385,20 +385,20 @@ pub(super) fn least_squares<const P: usize>(rows: &[[f64; P]], y: &[f64], ridge:
     out
 }
 
-/// χ² (99 %) above which cues that measured the same range are called inconsistent, by
-/// degrees of freedom (cues present − 1).
-const CONSISTENT_CHI2: [f64; 2] = [6.63, 9.21];
+/// χ² of three cues about their fused range (2 degrees of freedom, 99 %) above which one of
+/// them is left out.
+const INCONSISTENT_CHI2_3: f64 = 9.21;
 
 /// Fusion of the cues' ln-range estimates with correlation `corr` (3×3 row-major): returns
 /// (ln range, its variance).
 ///
-/// Generalised least squares, made robust to one bad cue: when the cues disagree beyond
-/// their noise (χ² over [`CONSISTENT_CHI2`]) one of them did not see the drone's true size —
-/// typically the area, when part of a dark drone merges into the tree line behind it or a
-/// shadow joins the blob, while the box still spans the whole drone. With three cues the
-/// one whose removal leaves the other two most consistent is dropped; with two there is no
-/// telling which is wrong. Either way the variance grows by the remaining χ² per degree of
-/// freedom (when above 1), so the autopilot and the smoother see the disagreement.
+/// Generalised least squares, made robust to one bad cue: when three cues disagree beyond
+/// their noise (χ² over [`INCONSISTENT_CHI2_3`]) one of them did not see the drone's true
+/// size — typically the area, when part of a dark drone merges into the tree line behind it
+/// or a shadow joins the blob, while the box still spans the whole drone — and the one whose
+/// removal leaves the other two most consistent is dropped. With two cues there is no telling
+/// which is wrong. In every case the variance grows by the χ² per degree of freedom of the
+/// cues kept (when above 1), so the autopilot and the smoother see the disagreement.
 pub(super) fn fuse(
     est: &[f64; 3],
     sd: &[f64; 3],
@@ -409,24 +409,19 @@ pub(super) fn fuse(
     let Some((mut t, mut var, mut chi2)) = gls(est, sd, present, corr) else {
         return (est[first], sd[first] * sd[first]);
     };
-    let mut used = *present;
-    let n = present.iter().filter(|&&p| p).count();
-    if n == 3 && chi2 > CONSISTENT_CHI2[1] {
-        let mut best: Option<([bool; 3], f64, f64, f64)> = None;
-        for k in 0..3 {
+    let mut kept = present.iter().filter(|&&p| p).count();
+    if kept == 3 && chi2 > INCONSISTENT_CHI2_3 {
+        let without = (0..3).filter_map(|k| {
             let mut keep = *present;
             keep[k] = false;
-            if let Some((tk, vk, ck)) = gls(est, sd, &keep, corr) {
-                if best.as_ref().is_none_or(|b| ck < b.3) {
-                    best = Some((keep, tk, vk, ck));
-                }
-            }
-        }
-        if let Some((keep, tk, vk, ck)) = best {
-            (used, t, var, chi2) = (keep, tk, vk, ck);
+            gls(est, sd, &keep, corr)
+        });
+        if let Some(best) = without.min_by(|a, b| a.2.total_cmp(&b.2)) {
+            (t, var, chi2) = best;
+            kept = 2;
         }
     }
-    let dof = used.iter().filter(|&&p| p).count().saturating_sub(1);
+    let dof = kept - 1;
     if dof > 0 {
         var *= (chi2 / dof as f64).max(1.0);
     }
@@ -507,7 +502,7 @@ mod tests {
         // Tighter than the best cue alone, not inflated.
         assert!(var < SD[0] * SD[0], "{var}");
         let (plain, plain_var, chi2) = gls(&est, &SD, &[true; 3], &CORR).unwrap();
-        assert!(chi2 < CONSISTENT_CHI2[1]);
+        assert!(chi2 < INCONSISTENT_CHI2_3);
         assert_eq!((t, var), (plain, plain_var));
     }
 

@@ -405,10 +405,16 @@ impl BestModel {
 
     /// The cue set for `o`: the body-view one when `o` carries attitude and the model has it.
     fn cue_set(&self, o: &Observation) -> &CueSet {
-        match (&self.attitude_cues, o.att) {
-            (Some(set), Some(_)) => set,
+        match &self.attitude_cues {
+            Some(set) if !self.falls_back(o) => set,
             _ => &self.cues,
         }
+    }
+
+    /// Whether `o` lacks the attitude this model's body-view cues need, so that it is read
+    /// with the NED-view cues instead.
+    fn falls_back(&self, o: &Observation) -> bool {
+        self.attitude_cues.is_some() && o.att.is_none()
     }
 
     /// Diagnostics: each cue's range estimate (ln metres, σ) for area, width, height (None
@@ -497,9 +503,8 @@ impl BestModel {
         let g = self.predict_geometry(o);
         // The trees learned on the inputs of the cue set the training rows used; a frame that
         // falls back to the NED-view cues (no ATTITUDE) feeds them another distribution.
-        let fallback = self.attitude_cues.is_some() && o.att.is_none();
         let range = match &self.residual {
-            Some(corr) if !fallback => g.range * corr.predict(g.inputs()).exp(),
+            Some(corr) if !self.falls_back(o) => g.range * corr.predict(g.inputs()).exp(),
             _ => g.range,
         };
         (self.camera.centre + g.dir * range, g.sigma)
