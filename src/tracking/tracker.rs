@@ -133,6 +133,7 @@ pub fn merge_blobs<'a>(blobs: impl Iterator<Item = &'a Blob>) -> Blob {
                 let (x1, y1) = ((o.x + o.w).max(b.x + b.w), (o.y + o.h).max(b.y + b.h));
                 Blob {
                     area: o.area + b.area,
+                    silhouette: o.silhouette + b.silhouette,
                     pixels: o.pixels + b.pixels,
                     x: x0,
                     y: y0,
@@ -212,7 +213,7 @@ pub struct TrackObservation {
     /// Blob centroid, pixels.
     pub u: f64,
     pub v: f64,
-    /// Blob area, pixels².
+    /// Blob silhouette area for ranging, pixels² (`Blob::silhouette`).
     pub area: f64,
     /// Blob bounding box, pixels.
     pub w: i32,
@@ -593,7 +594,7 @@ impl Tracker {
             frame,
             u: b.u,
             v: b.v,
-            area: b.area,
+            area: b.silhouette,
             w: b.w,
             h: b.h,
             track: t.id,
@@ -618,6 +619,7 @@ mod tests {
             h: side,
             contrast: 100.0,
             polarity: -1,
+            silhouette: area,
         }
     }
 

@@ -13,6 +13,10 @@ pub struct Blob {
     /// Silhouette area, pixels²: Σ of per-pixel coverage estimated from the difference to
     /// the background (boundary pixels count fractionally).
     pub area: f64,
+    /// Silhouette area for ranging, pixels²: Σ coverage from the compositing equation with
+    /// each pixel's own background value, pixels counted as fully covered only where they
+    /// and their 8 neighbours all show ≥ 75 % coverage (see `vision::measure`).
+    pub silhouette: f64,
     /// Pixels above the detection threshold (the plain blob pixel count), pixels.
     pub pixels: u32,
     /// Bounding box of the above-threshold pixels: left column, top row, width, height.

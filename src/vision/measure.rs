@@ -5,6 +5,26 @@
 //! the object's contrast they show (their coverage), with the sign of the object's contrast,
 //! so sensor noise around the object averages out instead of biasing area and centroid.
 //! This is what makes sub-pixel centroids and ≤ 10 % area errors possible on 20-pixel drones.
+//!
+//! A second area, the *silhouette* that ranging uses, fixes two biases of that one (both
+//! measured against the renderer's true coverage on the default flight, see `Blob`):
+//! - Coverage from the compositing equation `frame = α·object + (1 − α)·background` with the
+//!   object's own grey (median of its interior) and *each pixel's* background value. A dark
+//!   drone in front of a tree differs from it by 10–25 grey levels where it differs from the
+//!   sky by 160; one object-wide contrast counts its pixels over the tree as 10 % covered
+//!   (the default landing's pad arrival read 25–30 % short). Where the background is as dark
+//!   (bright) as the object, α cannot be told and the object-wide contrast is used.
+//! - A pixel counts as fully covered only when it and its 8 neighbours all show ≥ 75 %
+//!   coverage. "Above the detection threshold with all neighbours above it" (a few per cent
+//!   of the contrast) is no test of full cover: a thin arm or an edge-on rotor disc one or two
+//!   pixels wide passes it while covering half of each pixel, so small blobs read big. The
+//!   object's grey is taken again over the pixels first found ≥ 90 % covered, for the same
+//!   reason.
+//!
+//! The tracker keeps the first area and its centroid: when it used the silhouette's (area and
+//! centroid), one seed of the northwest scenario lost the drone to a foliage track at the
+//! landing's start, with the same frames tracked fine on the first area (why was not found).
+//!
 //! The background may be a little stale (it is refreshed band by band, and not at all under
 //! the tracked drone): the median difference on the region's outer ring, which is background,
 //! is taken as a local offset (exposure drift) and removed first.
@@ -40,10 +60,12 @@ pub struct MeasureParams {
 #[derive(Default)]
 pub struct MeasureScratch {
     signed: Vec<f32>,
+    grey: Vec<u8>,
     above: Vec<u8>,
     ring: Vec<i16>,
     values: Vec<i16>,
     core: Vec<f32>,
+    alpha: Vec<f32>,
     dilated: Mat,
     labels: Mat,
     stats: Mat,
@@ -65,6 +87,9 @@ const RING: usize = 2;
 /// A component whose pixels differ from the ring (in the current frame) by less than this
 /// share of its difference to the background is a ghost.
 const GHOST_SHARE: f64 = 0.35;
+/// Coverage every pixel of a 3×3 neighbourhood must show for its centre to count as fully
+/// covered (see `Component::solid`).
+const SOLID: f32 = 0.75;
 /// Marks in `above`.
 const DARK: u8 = 1;
 const BRIGHT: u8 = 2;
@@ -128,6 +153,7 @@ pub fn measure_roi(
     let thr = p.threshold_min.max(p.threshold_k * sigma) as f32;
     let off = offset as f32;
     s.signed.clear();
+    s.grey.clear();
     s.above.clear();
     s.above.resize(w * h, 0);
     let (mut any_dark, mut any_bright) = (false, false);
@@ -139,6 +165,7 @@ pub fn measure_roi(
     for r in 0..h {
         let o = (rect.y as usize + r) * stride + rect.x as usize;
         let (fr, br) = (&fb[o..o + w], &bb[o..o + w]);
+        s.grey.extend_from_slice(fr);
         for c in 0..w {
             let d = fr[c] as f32 - br[c] as f32 - off;
             s.signed.push(d);
@@ -193,6 +220,8 @@ pub fn measure_roi(
             let st = |k| s.stats.at_2d::<i32>(l, k).map(|&v| v as usize);
             let part = Component {
                 signed: &s.signed,
+                grey: &s.grey,
+                threshold: thr as f64,
                 above: &s.above,
                 mark,
                 labels,
@@ -206,7 +235,7 @@ pub fn measure_roi(
                     st(imgproc::CC_STAT_HEIGHT)?,
                 ),
             };
-            let Some(b) = part.measure(&mut s.core, rect) else {
+            let Some(b) = part.measure(&mut s.core, &mut s.alpha, rect) else {
                 continue;
             };
             // A ghost looks like its surroundings in the current frame.
@@ -226,6 +255,11 @@ pub fn measure_roi(
 /// dilated support); `above == mark` marks its above-threshold ones.
 struct Component<'a> {
     signed: &'a [f32],
+    /// Current-frame values, region order.
+    grey: &'a [u8],
+    /// Detection threshold, grey levels: the least object-to-background difference at which
+    /// a pixel's coverage can be measured.
+    threshold: f64,
     above: &'a [u8],
     mark: u8,
     labels: &'a [i32],
@@ -248,6 +282,42 @@ impl Component<'_> {
             && r + 1 < self.h
             && c + 1 < self.w
             && (r - 1..=r + 1).all(|rr| (c - 1..=c + 1).all(|cc| self.is_above(rr, cc)))
+    }
+
+    /// Coverage of each support pixel (`alpha`, region order) from the compositing equation
+    /// with the object's grey `object`; where the background is within the threshold of the
+    /// object's grey, coverage cannot be told and the object-wide `contrast` is used.
+    fn coverage(&self, object: f64, contrast: f64, alpha: &mut Vec<f32>) {
+        let sg: f64 = if self.mark == DARK { -1.0 } else { 1.0 };
+        alpha.clear();
+        alpha.resize(self.w * self.h, 0.0);
+        for (r, c) in self.pixels() {
+            let i = r * self.w + c;
+            // Pixels above threshold with the other sign belong to another object.
+            if self.above[i] != 0 && self.above[i] != self.mark {
+                continue;
+            }
+            let d = self.signed[i] as f64;
+            // Object minus this pixel's background (on the frame's exposure), grey levels.
+            let span = object - self.grey[i] as f64 + d;
+            alpha[i] = if span * sg >= self.threshold {
+                d / span
+            } else {
+                d * sg / contrast
+            } as f32;
+        }
+    }
+
+    /// Solidly covered: this pixel and its 8 neighbours all show at least `min` coverage
+    /// (`alpha`, region order). Such a pixel counts as fully covered in the silhouette, which
+    /// keeps shading on the drone's body from adding noise; the others count by their own
+    /// coverage.
+    fn solid(&self, alpha: &[f32], r: usize, c: usize, min: f32) -> bool {
+        r > 0
+            && c > 0
+            && r + 1 < self.h
+            && c + 1 < self.w
+            && (r - 1..=r + 1).all(|rr| (c - 1..=c + 1).all(|cc| alpha[rr * self.w + cc] >= min))
     }
 
     fn pixels(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
@@ -293,7 +363,7 @@ impl Component<'_> {
         }
     }
 
-    fn measure(&self, core: &mut Vec<f32>, rect: PixelRect) -> Option<Blob> {
+    fn measure(&self, core: &mut Vec<f32>, alpha: &mut Vec<f32>, rect: PixelRect) -> Option<Blob> {
         let sign: f32 = if self.mark == DARK { -1.0 } else { 1.0 };
         let (mut pixels, mut peak) = (0u32, 0.0f32);
         let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
@@ -325,23 +395,44 @@ impl Component<'_> {
         if contrast <= 0.0 {
             return None;
         }
-        let inv = 1.0 / contrast;
-        let (mut a_sum, mut au, mut av) = (0.0, 0.0, 0.0);
+        // The object's grey from its interior is lightened by partly covered pixels when the
+        // object is thin (edge-on rotor discs): taken again over the pixels the first pass
+        // found ≥ 90 % covered.
+        let first = self.object_grey(core);
+        self.coverage(first, contrast, alpha);
+        core.clear();
         for (r, c) in self.pixels() {
             let i = r * self.w + c;
-            // Pixels above threshold with the other sign belong to another object.
+            if self.is_above(r, c) && alpha[i] >= 0.9 {
+                core.push(self.grey[i] as f32);
+            }
+        }
+        if !core.is_empty() {
+            let mid = core.len() / 2;
+            let object = *core.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1 as f64;
+            self.coverage(object, contrast, alpha);
+        }
+        let (inv, sg) = (1.0 / contrast, sign as f64);
+        let (mut a_sum, mut au, mut av, mut silhouette) = (0.0, 0.0, 0.0, 0.0);
+        for (r, c) in self.pixels() {
+            let i = r * self.w + c;
             if self.above[i] != 0 && self.above[i] != self.mark {
                 continue;
             }
+            // Unclamped below: noise around the object averages to zero.
             let a = if self.interior(r, c) {
                 1.0
             } else {
-                // Unclamped below: noise around the object averages to zero.
-                ((self.signed[i] * sign) as f64 * inv).clamp(-1.0, 1.0)
+                (self.signed[i] as f64 * sg * inv).clamp(-1.0, 1.0)
             };
             a_sum += a;
             au += a * (c as f64 + 0.5);
             av += a * (r as f64 + 0.5);
+            silhouette += if self.solid(alpha, r, c, SOLID) {
+                1.0
+            } else {
+                (alpha[i] as f64).clamp(-1.0, 1.0)
+            };
         }
         if a_sum <= 0.0 {
             return None;
@@ -350,6 +441,7 @@ impl Component<'_> {
             u: rect.x as f64 + au / a_sum,
             v: rect.y as f64 + av / a_sum,
             area: a_sum,
+            silhouette: silhouette.max(0.0),
             pixels,
             x: rect.x + x0 as i32,
             y: rect.y + y0 as i32,
@@ -358,6 +450,30 @@ impl Component<'_> {
             contrast,
             polarity: sign as i8,
         })
+    }
+
+    /// The object's own grey level in the current frame, grey levels: the median over its
+    /// interior (fully covered) pixels, or over its above-threshold ones when it has no
+    /// interior (a thin or tiny object).
+    fn object_grey(&self, buf: &mut Vec<f32>) -> f64 {
+        buf.clear();
+        let mut any_interior = false;
+        for (r, c) in self.pixels() {
+            if self.interior(r, c) {
+                if !any_interior {
+                    buf.clear();
+                    any_interior = true;
+                }
+                buf.push(self.grey[r * self.w + c] as f32);
+            } else if !any_interior && self.is_above(r, c) {
+                buf.push(self.grey[r * self.w + c] as f32);
+            }
+        }
+        if buf.is_empty() {
+            return 0.0;
+        }
+        let mid = buf.len() / 2;
+        *buf.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1 as f64
     }
 }
 
@@ -435,5 +551,130 @@ mod tests {
             m.blobs[0]
         );
         assert!(m.heal.contains(&(7, 10)) && !m.heal.contains(&(17, 10)));
+    }
+
+    /// Frame and background of `w`×`h` from a background function and a drone drawn with
+    /// exact (supersampled) coverage `cover(x, y)` ∈ [0, 1] at grey `drone`, plus seeded
+    /// Gaussian sensor noise of σ 2 grey levels on the frame.
+    fn composite(
+        w: i32,
+        h: i32,
+        background: impl Fn(i32, i32) -> f64,
+        cover: impl Fn(f64, f64) -> bool,
+        drone: f64,
+    ) -> (Mat, Mat, f64) {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let noise = Normal::new(0.0, 2.0).unwrap();
+        let (mut fb, mut bb) = (Vec::new(), Vec::new());
+        let mut area = 0.0;
+        const SS: usize = 8;
+        for y in 0..h {
+            for x in 0..w {
+                let mut inside = 0;
+                for sy in 0..SS {
+                    for sx in 0..SS {
+                        let px = x as f64 + (sx as f64 + 0.5) / SS as f64;
+                        let py = y as f64 + (sy as f64 + 0.5) / SS as f64;
+                        inside += cover(px, py) as usize;
+                    }
+                }
+                let a = inside as f64 / (SS * SS) as f64;
+                area += a;
+                let b = background(x, y);
+                bb.push(b.round() as u8);
+                let f = a * drone + (1.0 - a) * b + noise.sample(&mut rng);
+                fb.push(f.round().clamp(0.0, 255.0) as u8);
+            }
+        }
+        let f = Mat::new_rows_cols_with_data(h, w, &fb)
+            .unwrap()
+            .try_clone()
+            .unwrap();
+        let b = Mat::new_rows_cols_with_data(h, w, &bb)
+            .unwrap()
+            .try_clone()
+            .unwrap();
+        (f, b, area)
+    }
+
+    fn measure_one(f: &Mat, b: &Mat) -> Blob {
+        let p = MeasureParams {
+            threshold_min: 10.0,
+            threshold_k: 4.0,
+            noise_sigma: 2.0,
+            merge_px: 2,
+            polarity: Polarity::Dark,
+        };
+        let (w, h) = (f.cols(), f.rows());
+        let mut s = MeasureScratch::default();
+        let m = measure_roi(f, b, PixelRect { x: 0, y: 0, w, h }, &p, None, &mut s).unwrap();
+        // The largest: at σ 2 a few single noise pixels pass a threshold of 10.
+        *m.blobs
+            .iter()
+            .max_by(|a, b| a.area.total_cmp(&b.area))
+            .expect("a blob")
+    }
+
+    #[test]
+    fn a_drone_in_front_of_a_tree_keeps_its_area() {
+        // Sky 205 above row 34, a textured tree (54/66 checkerboard) below; the drone (grey
+        // 42) is a 24×16 rectangle with 6 of its rows over the tree, where it differs from
+        // the background by 12–24 grey levels instead of 163. Noise breaks the "above
+        // threshold all around" interior there, and one object-wide contrast counts those
+        // pixels as 7–15 % covered.
+        let (f, b, area) = composite(
+            60,
+            50,
+            |x, y| match (y < 34, (x + y) % 2 == 0) {
+                (true, _) => 205.0,
+                (false, true) => 54.0,
+                (false, false) => 66.0,
+            },
+            |x, y| (18.0..42.0).contains(&x) && (24.0..40.0).contains(&y),
+            42.0,
+        );
+        let blob = measure_one(&f, &b);
+        assert!(
+            (blob.silhouette / area - 1.0).abs() < 0.03,
+            "{} vs {area}",
+            blob.silhouette
+        );
+        // The object-wide contrast (the tracker's area) loses much of the rows over the tree.
+        assert!(blob.area < 0.9 * area, "{} vs {area}", blob.area);
+    }
+
+    #[test]
+    fn thin_arms_count_by_their_coverage() {
+        // A far quadcopter seen from near its rotor plane: four rotor discs foreshortened to
+        // ellipses 1.6 px tall and a body, all rotated by 17°, so that many pixels along
+        // the discs are partly covered yet above threshold with all of their neighbours.
+        let (cx, cy) = (30.0, 25.0);
+        let (sn, cs) = 17f64.to_radians().sin_cos();
+        let (f, b, area) = composite(
+            60,
+            50,
+            |_, _| 205.0,
+            |x, y| {
+                let (dx, dy) = (x - cx, y - cy);
+                let (p, q) = (dx * cs + dy * sn, -dx * sn + dy * cs);
+                let disc = |c: f64, r: f64| ((p - c) / 4.5).powi(2) + ((q - r) / 0.8).powi(2) < 1.0;
+                disc(-7.0, -1.0)
+                    || disc(7.0, -1.0)
+                    || disc(-4.0, 0.6)
+                    || disc(4.0, 0.6)
+                    || (p.abs() < 2.0 && q.abs() < 1.2)
+            },
+            42.0,
+        );
+        let blob = measure_one(&f, &b);
+        assert!(
+            (blob.silhouette / area - 1.0).abs() < 0.05,
+            "{} vs {area}",
+            blob.silhouette
+        );
+        // "Above threshold with every neighbour above it" counts partly covered pixels whole.
+        assert!(blob.area > 1.05 * area, "{} vs {area}", blob.area);
     }
 }
