@@ -42,19 +42,49 @@ pub fn fit_rows(
     )
 }
 
-/// Validate `kind` on `split_kind`: fit on the training part, score the held-out part.
+/// Validate `kind` on `split_kind`: fit on the training part, score the held-out part — only
+/// its rows marked in `scored` when given (see [`drone_rows`]).
 pub fn validate(
     kind: RegressorKind,
     settings: &Settings,
     table: &FeatureTable,
     split_kind: SplitKind,
     image: ImageSize,
+    scored: Option<&[bool]>,
 ) -> crate::Result<crate::regress::metrics::Metrics> {
     let s = validation_split(split_kind, &table.times(), &settings.training);
     let model = fit_rows(kind, settings, table, &s.train, image)?;
-    let obs = split::pick(&table.observations(), &s.validation);
-    let labels = split::pick(&table.labels(), &s.validation);
+    let held: Vec<usize> = s
+        .validation
+        .iter()
+        .copied()
+        .filter(|&i| scored.is_none_or(|k| k[i]))
+        .collect();
+    let obs = split::pick(&table.observations(), &held);
+    let labels = split::pick(&table.labels(), &held);
     Ok(score(&model, &obs, &labels))
+}
+
+/// Which rows of a labelled table show the drone: those whose pixel fits the camera that the
+/// rows calibrate (`regress::geometric_inliers`). A collection holds stretches where the
+/// tracker followed foliage or a bird while the label followed the drone; scoring a
+/// regressor on them measures the tracker, and a few rows hundreds of pixels off made the
+/// time-blocked figures of one simulated collection swing between 0.8 and 3.7 m. None when
+/// every row fits (or no camera can be fitted).
+pub fn drone_rows(table: &FeatureTable, image: ImageSize) -> Option<Vec<bool>> {
+    let (obs, labels, times) = (table.observations(), table.labels(), table.times());
+    let keep = crate::regress::geometric_inliers(TrainData {
+        obs: &obs,
+        labels: &labels,
+        times: &times,
+        image: Some((image.width, image.height)),
+    })?;
+    if keep.len() == table.rows.len() || keep.len() < 20 {
+        return None;
+    }
+    let mut mark = vec![false; table.rows.len()];
+    keep.iter().for_each(|&i| mark[i] = true);
+    Some(mark)
 }
 
 /// Human label of a split.
@@ -211,6 +241,7 @@ pub fn train_and_save(
         write_features(&csv, table)?;
         writeln!(w, "wrote the labelled features to {}", csv.display()).map_err(io)?;
     }
+    let scored = drone_rows(table, input.image);
     writeln!(w, "{}", metrics_header("validation")).map_err(io)?;
     let mut validation = Validation::new();
     for kind in splits {
@@ -218,10 +249,27 @@ pub fn train_and_save(
             "validating on the {} split",
             split_label(kind, settings)
         ));
-        let m = validate(regressor, settings, table, kind, input.image)?;
+        let m = validate(
+            regressor,
+            settings,
+            table,
+            kind,
+            input.image,
+            scored.as_deref(),
+        )?;
         step.finish();
         writeln!(w, "{}", metrics_row(&split_label(kind, settings), &m)).map_err(io)?;
         validation.insert(format!("{kind:?}").to_lowercase(), m);
+    }
+    if let Some(k) = &scored {
+        let off = k.iter().filter(|&&x| !x).count();
+        writeln!(
+            w,
+            "({off} of {} rows not scored: their pixel does not fit the camera the other rows \
+             calibrate — the tracker on another object)",
+            k.len()
+        )
+        .map_err(io)?;
     }
     let step = Step::start(&format!(
         "fitting {} on all {} rows",

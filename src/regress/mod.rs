@@ -379,7 +379,7 @@ pub fn fit(
 /// most rows agree with within 25 px wins), so that a stretch of frames on the wrong object
 /// cannot bend the starting camera; then two rounds of dropping reprojection errors beyond
 /// max(10 robust σ, 20 px) of the camera refitted on the agreeing rows.
-fn geometric_inliers(data: TrainData) -> Option<Vec<usize>> {
+pub fn geometric_inliers(data: TrainData) -> Option<Vec<usize>> {
     use rand::seq::SliceRandom;
     use rand::SeedableRng;
     let (w, h) = data.image.unwrap_or((0, 0));
