@@ -15,7 +15,7 @@ pub struct Blob {
     pub area: f64,
     /// Silhouette area for ranging, pixels²: Σ coverage from the compositing equation with
     /// each pixel's own background value, pixels counted as fully covered only where they
-    /// and their 8 neighbours all show ≥ 75 % coverage (see `vision::measure`).
+    /// and their 8 neighbours all show ≥ 75 % coverage (see `vision::measure`). Positive.
     pub silhouette: f64,
     /// Pixels above the detection threshold (the plain blob pixel count), pixels.
     pub pixels: u32,

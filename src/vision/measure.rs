@@ -441,7 +441,10 @@ impl Component<'_> {
             u: rect.x as f64 + au / a_sum,
             v: rect.y as f64 + av / a_sum,
             area: a_sum,
-            silhouette: silhouette.max(0.0),
+            // A blob of a few noise-level pixels can sum to no coverage under the per-pixel
+            // spans; its size for ranging is then the detection's (the features CSV and
+            // the range cues need a positive area).
+            silhouette: if silhouette > 0.0 { silhouette } else { a_sum },
             pixels,
             x: rect.x + x0 as i32,
             y: rect.y + y0 as i32,
