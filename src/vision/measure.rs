@@ -94,6 +94,12 @@ const SOLID: f32 = 0.75;
 const DARK: u8 = 1;
 const BRIGHT: u8 = 2;
 
+/// Median (upper middle) of `v`, reordering it; `v` must not be empty.
+fn median_f32(v: &mut [f32]) -> f32 {
+    let mid = v.len() / 2;
+    *v.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1
+}
+
 /// Median of integers, interpolated within the median's unit bin (a sub-integer estimate
 /// of the median of the underlying continuous values).
 fn interpolated_median(v: &mut [i16]) -> f64 {
@@ -276,12 +282,16 @@ impl Component<'_> {
 
     /// Above threshold with all 8 neighbours above threshold: fully covered.
     fn interior(&self, r: usize, c: usize) -> bool {
-        self.is_above(r, c)
-            && r > 0
+        self.is_above(r, c) && self.all_3x3(r, c, |rr, cc| self.is_above(rr, cc))
+    }
+
+    /// `test` holds on the 3×3 neighbourhood of (r, c), which lies inside the region.
+    fn all_3x3(&self, r: usize, c: usize, test: impl Fn(usize, usize) -> bool) -> bool {
+        r > 0
             && c > 0
             && r + 1 < self.h
             && c + 1 < self.w
-            && (r - 1..=r + 1).all(|rr| (c - 1..=c + 1).all(|cc| self.is_above(rr, cc)))
+            && (r - 1..=r + 1).all(|rr| (c - 1..=c + 1).all(|cc| test(rr, cc)))
     }
 
     /// Coverage of each support pixel (`alpha`, region order) from the compositing equation
@@ -313,11 +323,7 @@ impl Component<'_> {
     /// keeps shading on the drone's body from adding noise; the others count by their own
     /// coverage.
     fn solid(&self, alpha: &[f32], r: usize, c: usize, min: f32) -> bool {
-        r > 0
-            && c > 0
-            && r + 1 < self.h
-            && c + 1 < self.w
-            && (r - 1..=r + 1).all(|rr| (c - 1..=c + 1).all(|cc| alpha[rr * self.w + cc] >= min))
+        self.all_3x3(r, c, |rr, cc| alpha[rr * self.w + cc] >= min)
     }
 
     fn pixels(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
@@ -389,8 +395,7 @@ impl Component<'_> {
         let contrast = if core.is_empty() {
             peak
         } else {
-            let mid = core.len() / 2;
-            *core.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1
+            median_f32(core)
         } as f64;
         if contrast <= 0.0 {
             return None;
@@ -408,9 +413,7 @@ impl Component<'_> {
             }
         }
         if !core.is_empty() {
-            let mid = core.len() / 2;
-            let object = *core.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1 as f64;
-            self.coverage(object, contrast, alpha);
+            self.coverage(median_f32(core) as f64, contrast, alpha);
         }
         let (inv, sg) = (1.0 / contrast, sign as f64);
         let (mut a_sum, mut au, mut av, mut silhouette) = (0.0, 0.0, 0.0, 0.0);
@@ -459,24 +462,22 @@ impl Component<'_> {
     /// interior (fully covered) pixels, or over its above-threshold ones when it has no
     /// interior (a thin or tiny object).
     fn object_grey(&self, buf: &mut Vec<f32>) -> f64 {
-        buf.clear();
-        let mut any_interior = false;
-        for (r, c) in self.pixels() {
-            if self.interior(r, c) {
-                if !any_interior {
-                    buf.clear();
-                    any_interior = true;
-                }
-                buf.push(self.grey[r * self.w + c] as f32);
-            } else if !any_interior && self.is_above(r, c) {
-                buf.push(self.grey[r * self.w + c] as f32);
-            }
+        let collect = |buf: &mut Vec<f32>, keep: &dyn Fn(usize, usize) -> bool| {
+            buf.clear();
+            buf.extend(
+                self.pixels()
+                    .filter(|&(r, c)| keep(r, c))
+                    .map(|(r, c)| self.grey[r * self.w + c] as f32),
+            );
+        };
+        collect(buf, &|r, c| self.interior(r, c));
+        if buf.is_empty() {
+            collect(buf, &|r, c| self.is_above(r, c));
         }
         if buf.is_empty() {
             return 0.0;
         }
-        let mid = buf.len() / 2;
-        *buf.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1 as f64
+        median_f32(buf) as f64
     }
 }
 
@@ -620,6 +621,12 @@ mod tests {
             .expect("a blob")
     }
 
+    /// The blob's silhouette is within `tol` (relative) of the true area `area`, px².
+    fn assert_silhouette(blob: &Blob, area: f64, tol: f64) {
+        let rel = blob.silhouette / area - 1.0;
+        assert!(rel.abs() < tol, "silhouette {} vs {area}", blob.silhouette);
+    }
+
     #[test]
     fn a_drone_in_front_of_a_tree_keeps_its_area() {
         // Sky 205 above row 34, a textured tree (54/66 checkerboard) below; the drone (grey
@@ -639,11 +646,7 @@ mod tests {
             42.0,
         );
         let blob = measure_one(&f, &b);
-        assert!(
-            (blob.silhouette / area - 1.0).abs() < 0.03,
-            "{} vs {area}",
-            blob.silhouette
-        );
+        assert_silhouette(&blob, area, 0.03);
         // The object-wide contrast (the tracker's area) loses much of the rows over the tree.
         assert!(blob.area < 0.9 * area, "{} vs {area}", blob.area);
     }
@@ -672,11 +675,7 @@ mod tests {
             42.0,
         );
         let blob = measure_one(&f, &b);
-        assert!(
-            (blob.silhouette / area - 1.0).abs() < 0.05,
-            "{} vs {area}",
-            blob.silhouette
-        );
+        assert_silhouette(&blob, area, 0.05);
         // "Above threshold with every neighbour above it" counts partly covered pixels whole.
         assert!(blob.area > 1.05 * area, "{} vs {area}", blob.area);
     }
