@@ -4,7 +4,8 @@
 //! frame with OpenCV) and full resolution (measurement, refreshed every few frames by a
 //! fixed-point pass). It must not contain the drone, or the difference shows the drone's trail
 //! and biases the centroid (the flaw of a plain two-frame difference). So the region the
-//! tracker holds is not learned at all, pixels currently seen as foreground are learned ten
+//! tracker holds is not learned at all (at full resolution it only follows the exposure
+//! drift its surroundings show), pixels currently seen as foreground are learned ten
 //! times slower (a parked object still fades in eventually), and the reference starts as the
 //! per-pixel median of a few frames spread over the start-up, which removes the drone
 //! present at start-up once it has moved by its own size (a running mean would keep a trail).
@@ -358,6 +359,7 @@ impl Background {
                 }),
         );
         let src = full.data_bytes()?;
+        let drift = self.band_exposure_step(src, w, y0, y1, div, sw, sy0, r_bg);
         let out = self.full_u8.data_bytes_mut()?;
         let mut rate_row = vec![0i16; w];
         for y in y0..y1 {
@@ -381,7 +383,12 @@ impl Background {
                 .zip(orow.iter_mut())
             {
                 let d = ((s as i16) << 7).wrapping_sub(*a);
-                let step = ((d as i32 * r as i32) >> 16) as i16;
+                let step = if r == 0 {
+                    // Not learned here: follow the exposure as the learned pixels do.
+                    ((*a as i32 * drift) >> 16) as i16
+                } else {
+                    ((d as i32 * r as i32) >> 16) as i16
+                };
                 // Round towards the target so small differences still converge.
                 let na = *a + step + (d > 0 && step == 0 && r > 0) as i16;
                 *a = na;
@@ -402,6 +409,51 @@ impl Background {
             };
         }
         Ok(())
+    }
+}
+
+impl Background {
+    /// The relative change this band visit makes to the learned pixels' mean, in 1/65536:
+    /// rate × (median of frame / mean − 1) over a sparse sample of the pixels learned at
+    /// `r_bg` (rows `y0..y1`, processing rates from row `sy0`). The pixels that are not
+    /// learned (under the tracked drone, foreground) take the same step: exposure drift is
+    /// a gain on the whole scene, and a reference frozen under a drone that hovers for a
+    /// second falls 3–5 grey levels behind the sky around it (the default landing's far
+    /// turn read its area 7–9 % large from that: every support pixel over the stale patch
+    /// counts a few per cent covered).
+    #[allow(clippy::too_many_arguments)]
+    fn band_exposure_step(
+        &self,
+        src: &[u8],
+        w: usize,
+        y0: usize,
+        y1: usize,
+        div: usize,
+        sw: usize,
+        sy0: usize,
+        r_bg: i16,
+    ) -> i32 {
+        const ROW_STEP: usize = 4;
+        const COL_STEP: usize = 8;
+        let mut ratios: Vec<f32> = Vec::with_capacity((y1 - y0) * w / (ROW_STEP * COL_STEP) + 1);
+        for y in (y0..y1).step_by(ROW_STEP) {
+            let sy = (y / div).saturating_sub(sy0);
+            let Some(rrow) = self.rates.get(sy * sw..(sy + 1) * sw) else {
+                continue;
+            };
+            for x in (0..w).step_by(COL_STEP) {
+                let a = self.full_acc[y * w + x];
+                if rrow[(x / div).min(sw - 1)] == r_bg && a >= 1 << 7 {
+                    ratios.push(((src[y * w + x] as i32) << 7) as f32 / a as f32);
+                }
+            }
+        }
+        if ratios.len() < 16 || r_bg == 0 {
+            return 0;
+        }
+        let mid = ratios.len() / 2;
+        let m = *ratios.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1;
+        ((m as f64 - 1.0) * r_bg as f64).round() as i32
     }
 }
 
@@ -482,6 +534,66 @@ mod tests {
         let (fg, bg) = split_rate(0.05);
         assert!((fg - 0.005).abs() < 1e-12);
         assert!(((1.0 - fg) * (1.0 - bg) - 0.95).abs() < 1e-12);
+    }
+
+    /// A scene of two levels (sky 200 above, trees 60 below) under a 5 % exposure ramp, a
+    /// region held by the tracker across both: the reference under it must follow the
+    /// exposure as its surroundings do (frozen, it would fall 10 grey levels behind the sky).
+    #[test]
+    fn region_not_learned_follows_the_exposure() {
+        let (w, h, div) = (256, 256, 4);
+        let scene = |gain: f64| {
+            let px: Vec<u8> = (0..w * h)
+                .map(|i| ((if i / w < h / 2 { 200.0 } else { 60.0 }) * gain).round() as u8)
+                .collect();
+            let full = Mat::new_rows_cols_with_data(h as i32, w as i32, &px)
+                .unwrap()
+                .try_clone()
+                .unwrap();
+            let mut small = Mat::default();
+            imgproc::resize(
+                &full,
+                &mut small,
+                Size::new((w / div) as i32, (h / div) as i32),
+                0.0,
+                0.0,
+                imgproc::INTER_AREA,
+            )
+            .unwrap();
+            (full, small)
+        };
+        let p = BackgroundParams {
+            learning_rate: 0.05,
+            bootstrap_frames: 0,
+            full_res_update_every: 4,
+            deviation_rate: 0.01,
+            threshold_min: 10.0,
+            threshold_k: 4.0,
+        };
+        let (full, small) = scene(1.0);
+        let mut bg = Background::new(p, div as i32, &full, &small).unwrap();
+        let held = PixelRect {
+            x: 96,
+            y: 96,
+            w: 64,
+            h: 64,
+        };
+        let fg = Mat::new_rows_cols_with_default(64, 64, CV_8UC1, Scalar::all(0.0)).unwrap();
+        for n in 0..=200 {
+            let (full, small) = scene(1.0 + 0.05 * n as f64 / 200.0);
+            let mut diff = Mat::default();
+            core::absdiff(&small, bg.small(), &mut diff).unwrap();
+            bg.learn(&small, &full, &diff, &fg, &[held]).unwrap();
+        }
+        let f = bg.full().data_bytes().unwrap();
+        for row in [100, 120, 140, 150] {
+            let inside = f[row * w + 128] as i32;
+            let outside = f[row * w + 20] as i32;
+            assert!(
+                (inside - outside).abs() <= 1,
+                "row {row}: held {inside}, around it {outside}"
+            );
+        }
     }
 
     #[test]
