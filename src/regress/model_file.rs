@@ -16,7 +16,7 @@ use crate::error::{Error, Result};
 use crate::geo::GeoOrigin;
 
 /// The model-file format this build reads and writes.
-pub const FORMAT_VERSION: u32 = 3;
+pub const FORMAT_VERSION: u32 = 4;
 
 /// Image size the model was trained on, pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -19,6 +19,7 @@
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
+use super::view_table::ViewTable;
 use crate::camera::PinholeCamera;
 use crate::regress::{Attitude, Observation};
 
@@ -107,6 +108,10 @@ pub struct RangeCue {
     pub size_bias: f64,
     /// Noise model of ln(measurement): variance = noise[0] + noise[1] / m².
     pub noise: [f64; 2],
+    /// What the factor misses at the body views the training saw (attitude cues only; None
+    /// when it did not lower the error on held-out time).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub view_table: Option<ViewTable>,
 }
 
 impl RangeCue {
@@ -130,6 +135,9 @@ pub(super) struct Ray {
     /// Area, width, height of a unit sphere at unit range.
     pub base: [f64; 3],
     pub phi: [f64; PHI],
+    /// Unit vector from the drone to the camera in the drone's body frame (FRD), when the
+    /// attitude is known.
+    pub body: Option<Vector3<f64>>,
 }
 
 /// The ray through pixel (u, v) of `camera` (`kinv` = K⁻¹), with the view terms of a drone at
@@ -153,6 +161,7 @@ pub(super) fn ray(
             2.0 * g[(1, 1)].max(1e-300).sqrt(),
         ],
         phi: phi(&dir, att),
+        body: att.map(|a| a.rotation().inverse() * -dir),
     }
 }
 
@@ -206,6 +215,7 @@ pub(super) fn fit_cue_set(
         let p = kind.exponent();
         let (mut rows, mut y, mut ms, mut idx) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let mut inv_size = Vec::new();
+        let mut views = Vec::new();
         for (i, (o, r)) in obs.iter().zip(rays).enumerate() {
             if attitude && o.att.is_none() {
                 continue;
@@ -216,13 +226,22 @@ pub(super) fn fit_cue_set(
                 y.push(m.ln() - r.base[kind.slot()].ln() + p * ln_d[i]);
                 ms.push(m);
                 idx.push(i);
+                views.push(r.body);
             }
         }
         if rows.len() < 12 {
             continue;
         }
         let fold: Vec<usize> = idx.iter().map(|&i| folds[i]).collect();
-        let (beta, size_bias, e) = fit_cue_beta(&rows, &inv_size, &y, &fold, &bases);
+        // The NED-view set serves frames without attitude: no body view to table. Width and
+        // height are box extents in whole pixels, their held-out error mostly quantisation
+        // and threshold noise, and a table on them chases it: with tables on all three
+        // cues the northwest landing read 1.31 m horizontal p95, with the area's alone 1.12.
+        let views: Option<Vec<Vector3<f64>>> = (attitude && kind == CueKind::Area)
+            .then(|| views.into_iter().collect())
+            .flatten();
+        let (beta, size_bias, view_table, e) =
+            fit_cue_beta(&rows, &inv_size, views.as_deref(), &y, &fold, &bases);
         // Squared residuals clipped at 2.5 robust σ: the fusion's weights must describe the
         // bulk of a cue's errors, not the few frames where the tracker's box also held a
         // shadow, a ghost or the bird (a width cue with such tails would otherwise be
@@ -239,6 +258,7 @@ pub(super) fn fit_cue_set(
             beta,
             size_bias,
             noise,
+            view_table,
         });
     }
     if cues.is_empty() {
@@ -271,8 +291,10 @@ pub(super) fn fit_cue_set(
 
 /// Fit a cue's β with the basis among `bases` that predicts held-out time best, then the
 /// segmentation-bias term (on `inv_size`, 1 / the blob's linear size in pixels) if it lowers
-/// the held-out error too. Returns β, the bias coefficient and the out-of-fold residuals
-/// (what the noise model and the cue correlations are fitted to).
+/// the held-out error too, then the body-view table ([`ViewTable`], when `views` are known)
+/// with the kernel width that lowers it most, if any does. Returns β, the bias coefficient,
+/// the table and the out-of-fold residuals (what the noise model and the cue correlations
+/// are fitted to).
 ///
 /// Why a size term: thresholding and merging give a blob a rim of roughly constant width, so
 /// small blobs measure too big — on the rendered default flight the area is +5 % at 40–90 px
@@ -282,10 +304,11 @@ pub(super) fn fit_cue_set(
 fn fit_cue_beta(
     rows: &[[f64; PHI]],
     inv_size: &[f64],
+    views: Option<&[Vector3<f64>]>,
     y: &[f64],
     fold: &[usize],
     bases: &[&[usize]],
-) -> ([f64; PHI], f64, Vec<f64>) {
+) -> ([f64; PHI], f64, Option<ViewTable>, Vec<f64>) {
     const P: usize = PHI + 1;
     let design = |i: usize, basis: &[usize], with_size: bool| -> [f64; P] {
         let mut x = [0.0; P];
@@ -334,12 +357,56 @@ fn fit_cue_beta(
         (false, oof)
     };
     let b = fit_on(basis, with_size, &|_| true);
+    let residuals = |b: &[f64; P], keep: &dyn Fn(usize) -> bool| -> (Vec<Vector3<f64>>, Vec<f64>) {
+        let views = views.expect("views");
+        (0..rows.len())
+            .filter(|&i| keep(i))
+            .map(|i| {
+                let x = design(i, basis, with_size);
+                (
+                    views[i],
+                    y[i] - x.iter().zip(b).map(|(a, c)| a * c).sum::<f64>(),
+                )
+            })
+            .unzip()
+    };
+    let mut table: Option<(f64, f64, Vec<f64>)> = None;
+    if let Some(views) = views {
+        let mse = oof.iter().map(|e| e * e).sum::<f64>() / oof.len().max(1) as f64;
+        for deg in VIEW_BANDWIDTHS_DEG {
+            let h = deg.to_radians();
+            let mut corrected = oof.clone();
+            for f in 0..FOLDS {
+                let bf = fit_on(basis, with_size, &|i| fold[i] != f);
+                let (v, r) = residuals(&bf, &|i| fold[i] != f);
+                let t = ViewTable::new(&v, &r, h);
+                for i in (0..rows.len()).filter(|&i| fold[i] == f) {
+                    corrected[i] -= t.correction(&views[i]);
+                }
+            }
+            let m = corrected.iter().map(|e| e * e).sum::<f64>() / corrected.len().max(1) as f64;
+            let best = table.as_ref().map_or(0.98 * mse, |t| t.0);
+            if m < best {
+                table = Some((m, h, corrected));
+            }
+        }
+    }
+    let (view_table, oof) = match table {
+        Some((_, h, corrected)) => {
+            let (v, r) = residuals(&b, &|_| true);
+            (Some(ViewTable::new(&v, &r, h)), corrected)
+        }
+        None => (None, oof),
+    };
     let mut beta = [0.0; PHI];
     for &k in basis {
         beta[k] = b[k];
     }
-    (beta, if with_size { b[PHI] } else { 0.0 }, oof)
+    (beta, if with_size { b[PHI] } else { 0.0 }, view_table, oof)
 }
+
+/// Kernel widths tried for the body-view table, degrees.
+const VIEW_BANDWIDTHS_DEG: [f64; 3] = [1.5, 3.0, 6.0];
 
 /// Per-cue ln-range estimates (ln m), their standard deviations, and which cues measured.
 pub(super) fn cue_estimates(
@@ -355,7 +422,11 @@ pub(super) fn cue_estimates(
             let p = cue.kind.exponent();
             let k = cue.kind.slot();
             let bias = cue.size_bias * cue.kind.inverse_size(m);
-            est[k] = (r.base[k].ln() + dot(&cue.beta, &r.phi) + bias - m.ln()) / p;
+            let table = match (&cue.view_table, &r.body) {
+                (Some(t), Some(b)) => t.correction(b),
+                _ => 0.0,
+            };
+            est[k] = (r.base[k].ln() + dot(&cue.beta, &r.phi) + bias + table - m.ln()) / p;
             sd[k] = (cue.noise[0] + cue.noise[1] / (m * m)).sqrt() / p;
             present[k] = true;
         }
@@ -549,13 +620,76 @@ mod tests {
     #[test]
     fn small_blobs_measuring_big_earn_a_size_term() {
         let (rows, inv, y, folds) = sized_rows(0.5);
-        let (beta, size_bias, _) = fit_cue_beta(&rows, &inv, &y, &folds, &BASES);
+        let (beta, size_bias, _, _) = fit_cue_beta(&rows, &inv, None, &y, &folds, &BASES);
         assert!((size_bias - 0.5).abs() < 0.05, "{size_bias}");
         assert!((beta[0] - 0.3).abs() < 0.01, "{beta:?}");
         // Without a rim the term does not pay for itself on held-out time.
         let (rows, inv, y, folds) = sized_rows(0.0);
-        let (_, size_bias, _) = fit_cue_beta(&rows, &inv, &y, &folds, &BASES);
+        let (_, size_bias, _, _) = fit_cue_beta(&rows, &inv, None, &y, &folds, &BASES);
         assert_eq!(size_bias, 0.0);
+    }
+
+    /// Rows whose views sweep elevation 0–20° over and over (every time fold sees them all),
+    /// with a `step` in ln size below 3° elevation — sharper than any basis term — and
+    /// ±0.01 of deterministic scatter.
+    type ViewRows = (Vec<[f64; PHI]>, Vec<Vector3<f64>>, Vec<f64>, Vec<usize>);
+
+    fn edge_on_rows(step: f64) -> ViewRows {
+        let n = 1000;
+        let mut rows = Vec::new();
+        let mut views = Vec::new();
+        let mut y = Vec::new();
+        for i in 0..n {
+            let el = (20.0 * ((i * 37) % 200) as f64 / 200.0).to_radians();
+            let b = Vector3::new(el.cos(), 0.0, el.sin());
+            let mut phi = [0.0; PHI];
+            phi[0] = 1.0;
+            phi[BODY + 5] = b.z * b.z;
+            phi[BODY + 6] = b.z.abs();
+            rows.push(phi);
+            views.push(b);
+            let edge = if el.to_degrees() < 3.0 { step } else { 0.0 };
+            y.push(0.3 + edge + 0.01 * ((i * 7919 % 101) as f64 / 50.0 - 1.0));
+        }
+        let folds = (0..n).map(|i| i * FOLDS / n).collect();
+        (rows, views, y, folds)
+    }
+
+    #[test]
+    fn a_sharp_view_feature_earns_a_view_table() {
+        let (rows, views, y, folds) = edge_on_rows(0.15);
+        let inv = vec![0.0; rows.len()];
+        let (beta, _, table, oof) =
+            fit_cue_beta(&rows, &inv, Some(&views), &y, &folds, &ATTITUDE_BASES);
+        let table = table.expect("the step is seen in every fold");
+        let (plain_beta, _, _, plain) =
+            fit_cue_beta(&rows, &inv, None, &y, &folds, &ATTITUDE_BASES);
+        let mse = |e: &[f64]| e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64;
+        assert!(
+            mse(&oof) < 0.7 * mse(&plain),
+            "{} vs {}",
+            mse(&oof),
+            mse(&plain)
+        );
+        // Smooth terms + table predict the size edge-on and from 12° above the rotor plane;
+        // the smooth terms alone miss the edge-on view.
+        for (el, truth) in [(1.0f64, 0.45), (12.0, 0.3)] {
+            let b = Vector3::new(el.to_radians().cos(), 0.0, el.to_radians().sin());
+            let mut phi = [0.0; PHI];
+            phi[0] = 1.0;
+            phi[BODY + 5] = b.z * b.z;
+            phi[BODY + 6] = b.z.abs();
+            let with = dot(&beta, &phi) + table.correction(&b);
+            assert!((with - truth).abs() < 0.01, "{el}°: {with} vs {truth}");
+            if el < 3.0 {
+                let without = dot(&plain_beta, &phi);
+                assert!((without - truth).abs() > 0.02, "{el}°: {without}");
+            }
+        }
+        // Without the step the smooth terms fit it all: no table.
+        let (rows, views, y, folds) = edge_on_rows(0.0);
+        let (_, _, table, _) = fit_cue_beta(&rows, &inv, Some(&views), &y, &folds, &ATTITUDE_BASES);
+        assert!(table.is_none());
     }
 
     #[test]

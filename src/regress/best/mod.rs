@@ -19,6 +19,7 @@ use nalgebra::{Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 mod cues;
+mod view_table;
 
 pub use cues::{CueKind, CueSet, RangeCue, PHI};
 

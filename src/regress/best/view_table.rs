@@ -1,0 +1,126 @@
+//! The airframe's own size table: what a cue's smooth view factor misses, as a function of
+//! the view in the drone's body frame, learned from the training rows.
+//!
+//! The view terms of [`super::cues::PHI`] are a handful of global harmonics; the true
+//! silhouette of a quadcopter has sharp features they cannot follow — seen from within a few
+//! degrees of the rotor plane the discs are edge-on and the area changes by tens of per cent
+//! per degree of elevation, and nose-on the rear rotors hide behind the front ones. On the
+//! northwest scenario the fitted factor read the area 6 % high over a nose-on, 3°-elevation
+//! approach, and the survey's rows seen from the same body views showed the same residual
+//! (+0.021 in ln range, against +0.03 on the landing). Those residuals are a property of the
+//! airframe, the same on the survey and the landing, so a kernel average of them over nearby
+//! body views, shrunk towards zero where few rows saw that view, corrects the factor where the
+//! training has seen the view and leaves it alone where it has not.
+
+use std::collections::BTreeMap;
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+/// Rows' worth of evidence a correction needs to reach half its kernel mean: with fewer
+/// nearby rows it is shrunk towards zero.
+pub const PRIOR_ROWS: f64 = 5.0;
+
+/// One cell of the table: the mean body view of the rows in it and their residuals.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ViewCell {
+    /// Unit vector from the drone to the camera in the body frame (FRD).
+    pub view: [f64; 3],
+    /// Sum of the rows' residuals, ln of the measurement.
+    pub sum: f64,
+    /// Number of rows.
+    pub rows: f64,
+}
+
+/// Kernel-smoothed residual of ln(measurement) over body views.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ViewTable {
+    /// Kernel width, radians of angle between body views.
+    pub bandwidth_rad: f64,
+    pub cells: Vec<ViewCell>,
+}
+
+impl ViewTable {
+    /// The table of `residuals` (ln measurement) at body `views` (unit vectors), cells
+    /// a third of the bandwidth wide.
+    pub fn new(views: &[Vector3<f64>], residuals: &[f64], bandwidth_rad: f64) -> ViewTable {
+        let cell = bandwidth_rad / 3.0;
+        let mut cells: BTreeMap<[i64; 3], (Vector3<f64>, f64, f64)> = BTreeMap::new();
+        for (v, &r) in views.iter().zip(residuals) {
+            let key = [0, 1, 2].map(|k| (v[k] / cell).round() as i64);
+            let e = cells.entry(key).or_insert((Vector3::zeros(), 0.0, 0.0));
+            e.0 += v;
+            e.1 += r;
+            e.2 += 1.0;
+        }
+        ViewTable {
+            bandwidth_rad,
+            cells: cells
+                .into_values()
+                .map(|(v, sum, rows)| ViewCell {
+                    view: (v / rows).normalize().into(),
+                    sum,
+                    rows,
+                })
+                .collect(),
+        }
+    }
+
+    /// Correction of ln(measurement) at body view `b` (unit vector): the kernel mean of the
+    /// residuals seen from nearby views, shrunk by [`PRIOR_ROWS`].
+    pub fn correction(&self, b: &Vector3<f64>) -> f64 {
+        let inv_h2 = 1.0 / (self.bandwidth_rad * self.bandwidth_rad);
+        // exp((cos θ − 1)/h²) ≈ exp(−θ²/2h²); beyond 4 h the weight is below 3e-4.
+        let cut = 1.0 - 8.0 * self.bandwidth_rad * self.bandwidth_rad;
+        let (mut num, mut den) = (0.0, 0.0);
+        for c in &self.cells {
+            let cos = b.x * c.view[0] + b.y * c.view[1] + b.z * c.view[2];
+            if cos < cut {
+                continue;
+            }
+            let k = ((cos - 1.0) * inv_h2).exp();
+            num += k * c.sum;
+            den += k * c.rows;
+        }
+        num / (PRIOR_ROWS + den)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn view(az_deg: f64, el_deg: f64) -> Vector3<f64> {
+        let (a, e) = (az_deg.to_radians(), el_deg.to_radians());
+        Vector3::new(e.cos() * a.cos(), e.cos() * a.sin(), e.sin())
+    }
+
+    #[test]
+    fn corrects_where_the_views_were_seen_and_not_elsewhere() {
+        // Rows along the nose-on, 3° view read +0.05; rows from the side read 0.
+        let mut views = Vec::new();
+        let mut res = Vec::new();
+        for i in 0..200 {
+            let el = 1.0 + 4.0 * i as f64 / 200.0;
+            views.push(view(0.0, el));
+            res.push(0.05);
+            views.push(view(90.0, el));
+            res.push(0.0);
+        }
+        let t = ViewTable::new(&views, &res, 2f64.to_radians());
+        let c = t.correction(&view(0.5, 3.0));
+        assert!((c - 0.05).abs() < 0.005, "{c}");
+        assert!(t.correction(&view(90.0, 3.0)).abs() < 1e-9);
+        // Never seen (from above): no correction.
+        assert!(t.correction(&view(0.0, 60.0)).abs() < 1e-9);
+        // A single row is shrunk hard.
+        let one = ViewTable::new(&[view(0.0, 3.0)], &[0.05], 2f64.to_radians());
+        let c1 = one.correction(&view(0.0, 3.0));
+        assert!(c1 > 0.0 && c1 < 0.01, "{c1}");
+        assert!(
+            t.cells.len() < 200,
+            "cells are aggregated: {}",
+            t.cells.len()
+        );
+    }
+}
