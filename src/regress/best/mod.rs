@@ -7,7 +7,9 @@
 //!    body frame when the rows carry the vehicle's attitude, with a second cue set on the NED
 //!    view alone for frames whose attitude is unknown. The cues are fused by generalised
 //!    least squares in ln D with their measured correlation; a cue that disagrees with the
-//!    other two beyond its noise is left out, and disagreement widens the variance.
+//!    other two beyond its noise is left out, and disagreement widens the variance. What the
+//!    area's smooth view factor misses at the body views the training saw is kept in a kernel
+//!    table over body views ([`view_table`]), when held-out time confirms it.
 //! 3. A soft prior on the training flight volume weights the range along the ray; the
 //!    estimate is the posterior median. This is what a regressor trained on the same volume
 //!    learns implicitly, made explicit with a handful of parameters, so it needs little data.
