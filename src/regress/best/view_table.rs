@@ -12,7 +12,8 @@
 //! body views, shrunk towards zero where few rows saw that view, corrects the factor where the
 //! training has seen the view and leaves it alone where it has not.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
+use std::sync::OnceLock;
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -33,11 +34,29 @@ pub struct ViewCell {
 }
 
 /// Kernel-smoothed residual of ln(measurement) over body views.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ViewTable {
     /// Kernel width, radians of angle between body views.
     pub bandwidth_rad: f64,
     pub cells: Vec<ViewCell>,
+    /// Cells by bucket of side [`REACH`] bandwidths (built on first use): a query reads the
+    /// 27 buckets around it, not every cell — a training set of random attitudes has tens of
+    /// thousands of cells.
+    #[serde(skip)]
+    index: OnceLock<HashMap<[i64; 3], Vec<u32>>>,
+}
+
+impl PartialEq for ViewTable {
+    fn eq(&self, other: &Self) -> bool {
+        self.bandwidth_rad == other.bandwidth_rad && self.cells == other.cells
+    }
+}
+
+/// Kernel weights beyond this many bandwidths of angle are ignored (below 3e-4).
+const REACH: f64 = 4.0;
+
+fn bucket(v: &[f64; 3], side: f64) -> [i64; 3] {
+    [0, 1, 2].map(|k| (v[k] / side).floor() as i64)
 }
 
 impl ViewTable {
@@ -63,24 +82,51 @@ impl ViewTable {
                     rows,
                 })
                 .collect(),
+            index: OnceLock::new(),
         }
+    }
+
+    fn index(&self) -> &HashMap<[i64; 3], Vec<u32>> {
+        self.index.get_or_init(|| {
+            let side = REACH * self.bandwidth_rad;
+            let mut index: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
+            for (i, c) in self.cells.iter().enumerate() {
+                index
+                    .entry(bucket(&c.view, side))
+                    .or_default()
+                    .push(i as u32);
+            }
+            index
+        })
     }
 
     /// Correction of ln(measurement) at body view `b` (unit vector): the kernel mean of the
     /// residuals seen from nearby views, shrunk by [`PRIOR_ROWS`].
     pub fn correction(&self, b: &Vector3<f64>) -> f64 {
-        let inv_h2 = 1.0 / (self.bandwidth_rad * self.bandwidth_rad);
-        // exp((cos θ − 1)/h²) ≈ exp(−θ²/2h²); beyond 4 h the weight is below 3e-4.
-        let cut = 1.0 - 8.0 * self.bandwidth_rad * self.bandwidth_rad;
+        let h = self.bandwidth_rad;
+        let inv_h2 = 1.0 / (h * h);
+        // exp((cos θ − 1)/h²) ≈ exp(−θ²/2h²), cut at θ = REACH·h (chord < REACH·h: the 27
+        // buckets of that side around b hold every cell within it).
+        let cut = 1.0 - 0.5 * (REACH * h).powi(2);
+        let centre = bucket(&[b.x, b.y, b.z], REACH * h);
+        let index = self.index();
         let (mut num, mut den) = (0.0, 0.0);
-        for c in &self.cells {
-            let cos = b.x * c.view[0] + b.y * c.view[1] + b.z * c.view[2];
-            if cos < cut {
-                continue;
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    let key = [centre[0] + dx, centre[1] + dy, centre[2] + dz];
+                    for &i in index.get(&key).map_or(&[][..], |v| v.as_slice()) {
+                        let c = &self.cells[i as usize];
+                        let cos = b.x * c.view[0] + b.y * c.view[1] + b.z * c.view[2];
+                        if cos < cut {
+                            continue;
+                        }
+                        let k = ((cos - 1.0) * inv_h2).exp();
+                        num += k * c.sum;
+                        den += k * c.rows;
+                    }
+                }
             }
-            let k = ((cos - 1.0) * inv_h2).exp();
-            num += k * c.sum;
-            den += k * c.rows;
         }
         num / (PRIOR_ROWS + den)
     }
@@ -122,5 +168,38 @@ mod tests {
             "cells are aggregated: {}",
             t.cells.len()
         );
+    }
+
+    #[test]
+    fn bucketed_lookup_matches_every_cell_and_survives_a_file_round_trip() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let views: Vec<Vector3<f64>> = (0..5000)
+            .map(|_| view(rng.gen_range(-180.0..180.0), rng.gen_range(-89.0..89.0)))
+            .collect();
+        let res: Vec<f64> = views.iter().map(|v| 0.1 * v.x * v.z).collect();
+        let t = ViewTable::new(&views, &res, 6f64.to_radians());
+        let brute = |b: &Vector3<f64>| {
+            let inv_h2 = 1.0 / t.bandwidth_rad.powi(2);
+            let (mut num, mut den) = (0.0, 0.0);
+            for c in &t.cells {
+                let cos = b.dot(&Vector3::from(c.view));
+                let k = ((cos - 1.0) * inv_h2).exp();
+                num += k * c.sum;
+                den += k * c.rows;
+            }
+            num / (PRIOR_ROWS + den)
+        };
+        let back: ViewTable = serde_json::from_str(&serde_json::to_string(&t).unwrap()).unwrap();
+        assert_eq!(back, t);
+        for _ in 0..200 {
+            let b = view(rng.gen_range(-180.0..180.0), rng.gen_range(-89.0..89.0));
+            let (fast, slow) = (t.correction(&b), brute(&b));
+            assert!(
+                (fast - slow).abs() < 1e-4 * (1.0 + slow.abs()),
+                "{fast} vs {slow}"
+            );
+            assert_eq!(back.correction(&b), fast);
+        }
     }
 }
