@@ -46,6 +46,7 @@ fn view() -> VehicleView {
             roll: 0.0,
             pitch: 0.0,
             yaw: 1.0,
+            rates: [0.0; 3],
         }),
         ..Default::default()
     }

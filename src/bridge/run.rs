@@ -147,10 +147,9 @@ pub async fn run_bridge<L: AutopilotLink>(
                             att: view
                                 .attitude
                                 .filter(|a| (a.t_us as i64 - o.t_us).abs() <= ATTITUDE_MAX_AGE_US)
-                                .map(|a| Attitude {
-                                    roll: a.roll as f64,
-                                    pitch: a.pitch as f64,
-                                    yaw: a.yaw as f64,
+                                .map(|a| {
+                                    let (roll, pitch, yaw) = a.at(o.t_us);
+                                    Attitude { roll, pitch, yaw }
                                 }),
                         };
                         let est = estimator.process(o.t_us, o.track, &observation, view.origin);

@@ -267,6 +267,7 @@ impl AutopilotTracker {
                     roll: a.roll,
                     pitch: a.pitch,
                     yaw: a.yaw,
+                    rates: [a.rollspeed, a.pitchspeed, a.yawspeed],
                 });
             }
             MavMessage::GLOBAL_POSITION_INT(g) => {

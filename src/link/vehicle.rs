@@ -45,6 +45,43 @@ pub struct Attitude {
     pub roll: f32,
     pub pitch: f32,
     pub yaw: f32,
+    /// Body angular rates p, q, r (ATTITUDE's rollspeed, pitchspeed, yawspeed), rad/s.
+    pub rates: [f32; 3],
+}
+
+/// Longest time an attitude is carried forward on its body rates, µs.
+pub const ATTITUDE_PROPAGATION_MAX_US: i64 = 100_000;
+
+impl Attitude {
+    /// Roll, pitch, yaw (radians) at monotonic time `t_us`: this sample carried along its
+    /// body rates for at most [`ATTITUDE_PROPAGATION_MAX_US`] either way.
+    ///
+    /// ATTITUDE streams at 10–50 Hz, so the latest sample is up to 100 ms older than the
+    /// frame it is used with; in a turn the vehicle pitches and rolls at up to a radian per
+    /// second, a degree or more in that time — and seen within a few degrees of its rotor
+    /// plane a quadcopter's area changes by tens of per cent per degree. Training rows get
+    /// their attitude interpolated to the frame's time from the log, so the live view must
+    /// be at the frame's time too.
+    pub fn at(&self, t_us: i64) -> (f64, f64, f64) {
+        let dt = (t_us - self.t_us as i64)
+            .clamp(-ATTITUDE_PROPAGATION_MAX_US, ATTITUDE_PROPAGATION_MAX_US)
+            as f64
+            * 1e-6;
+        let (phi, theta, psi) = (self.roll as f64, self.pitch as f64, self.yaw as f64);
+        let [p, q, r] = self.rates.map(|x| x as f64);
+        // Euler-angle rates from body rates (ZYX); cos θ is never near zero for a multirotor
+        // in flight, but keep the division finite.
+        let (sp, cp) = phi.sin_cos();
+        let ct = theta.cos().abs().max(1e-3).copysign(theta.cos());
+        let phi_dot = p + (q * sp + r * cp) * theta.sin() / ct;
+        let theta_dot = q * cp - r * sp;
+        let psi_dot = (q * sp + r * cp) / ct;
+        (
+            phi + phi_dot * dt,
+            theta + theta_dot * dt,
+            psi + psi_dot * dt,
+        )
+    }
 }
 
 /// A value with its receipt time (monotonic µs).
@@ -100,4 +137,38 @@ pub fn command_long(target: &Target, command: MavCmd, params: [f32; 7]) -> MavMe
         target_component: target.component,
         confirmation: 0,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn att(roll: f32, pitch: f32, rates: [f32; 3]) -> Attitude {
+        Attitude {
+            t_us: 1_000_000,
+            roll,
+            pitch,
+            yaw: 0.5,
+            rates,
+        }
+    }
+
+    #[test]
+    fn attitude_is_carried_to_the_frame_time_on_its_body_rates() {
+        // Level, pitching up at 1 rad/s: 40 ms later the pitch is 0.04 rad higher.
+        let (r, p, y) = att(0.0, 0.1, [0.0, 1.0, 0.0]).at(1_040_000);
+        assert!(r.abs() < 1e-9 && (p - 0.14).abs() < 1e-6 && (y - 0.5).abs() < 1e-9);
+        // Rolled 90°: a body pitch rate turns the heading, not the pitch.
+        let a = att(std::f32::consts::FRAC_PI_2, 0.0, [0.0, 1.0, 0.0]);
+        let (_, p, y) = a.at(1_040_000);
+        assert!(p.abs() < 1e-6 && (y - 0.54).abs() < 1e-6, "{p} {y}");
+        // Never carried further than 100 ms, either way.
+        let (_, p, _) = att(0.0, 0.1, [0.0, 1.0, 0.0]).at(3_000_000);
+        assert!((p - 0.2).abs() < 1e-6, "{p}");
+        let (_, p, _) = att(0.0, 0.1, [0.0, 1.0, 0.0]).at(0);
+        assert!((p - 0.0).abs() < 1e-6, "{p}");
+        // At its own time it is the sample.
+        let (r, p, y) = att(0.2, -0.1, [1.0, 1.0, 1.0]).at(1_000_000);
+        assert!((r - 0.2).abs() < 1e-7 && (p + 0.1).abs() < 1e-7 && (y - 0.5).abs() < 1e-9);
+    }
 }

@@ -235,6 +235,7 @@ mod tests {
                 roll: 0.05,
                 pitch: -0.02,
                 yaw: 1.2,
+                rates: [0.0; 3],
             }),
             ..Default::default()
         }
