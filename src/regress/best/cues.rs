@@ -370,40 +370,64 @@ fn fit_cue_beta(
             })
             .unzip()
     };
-    let mut table: Option<(f64, f64, Vec<f64>)> = None;
+    // Tables are built from at most VIEW_TABLE_ROWS rows (an even stride): a flight has a
+    // few thousand, and a synthetic set of 100 000 random attitudes would otherwise make
+    // every fit and every prediction pay for 100 000 cells.
+    let stride = rows.len().div_ceil(VIEW_TABLE_ROWS).max(1);
+    let mut view_table = None;
+    let mut oof = oof;
     if let Some(views) = views {
-        let mse = oof.iter().map(|e| e * e).sum::<f64>() / oof.len().max(1) as f64;
+        // Per fold: the residuals of a fit without it, on the rows a table is built from.
+        let parts: Vec<(Vec<Vector3<f64>>, Vec<f64>)> = (0..FOLDS)
+            .map(|f| {
+                let bf = fit_on(basis, with_size, &|i| fold[i] != f);
+                residuals(&bf, &|i| fold[i] != f && i % stride == 0)
+            })
+            .collect();
+        // Held-out error on the same stride of rows, with and without a table of width h.
+        let scored: Vec<usize> = (0..rows.len()).filter(|&i| i % stride == 0).collect();
+        let mse_of = |t: &[Option<ViewTable>]| -> f64 {
+            let e2: f64 = scored
+                .iter()
+                .map(|&i| {
+                    let c = t[fold[i]].as_ref().map_or(0.0, |t| t.correction(&views[i]));
+                    (oof[i] - c).powi(2)
+                })
+                .sum();
+            e2 / scored.len().max(1) as f64
+        };
+        let mut best = 0.98 * mse_of(&vec![None; FOLDS]);
+        let mut chosen = None;
         for deg in VIEW_BANDWIDTHS_DEG {
             let h = deg.to_radians();
-            let mut corrected = oof.clone();
-            for f in 0..FOLDS {
-                let bf = fit_on(basis, with_size, &|i| fold[i] != f);
-                let (v, r) = residuals(&bf, &|i| fold[i] != f);
-                let t = ViewTable::new(&v, &r, h);
-                for i in (0..rows.len()).filter(|&i| fold[i] == f) {
-                    corrected[i] -= t.correction(&views[i]);
-                }
-            }
-            let m = corrected.iter().map(|e| e * e).sum::<f64>() / corrected.len().max(1) as f64;
-            let best = table.as_ref().map_or(0.98 * mse, |t| t.0);
+            let tables: Vec<Option<ViewTable>> = parts
+                .iter()
+                .map(|(v, r)| Some(ViewTable::new(v, r, h)))
+                .collect();
+            let m = mse_of(&tables);
             if m < best {
-                table = Some((m, h, corrected));
+                (best, chosen) = (m, Some((h, tables)));
             }
+        }
+        if let Some((h, tables)) = chosen {
+            for (i, e) in oof.iter_mut().enumerate() {
+                *e -= tables[fold[i]]
+                    .as_ref()
+                    .map_or(0.0, |t| t.correction(&views[i]));
+            }
+            let (v, r) = residuals(&b, &|i| i % stride == 0);
+            view_table = Some(ViewTable::new(&v, &r, h));
         }
     }
-    let (view_table, oof) = match table {
-        Some((_, h, corrected)) => {
-            let (v, r) = residuals(&b, &|_| true);
-            (Some(ViewTable::new(&v, &r, h)), corrected)
-        }
-        None => (None, oof),
-    };
     let mut beta = [0.0; PHI];
     for &k in basis {
         beta[k] = b[k];
     }
     (beta, if with_size { b[PHI] } else { 0.0 }, view_table, oof)
 }
+
+/// Most rows a body-view table is built from.
+const VIEW_TABLE_ROWS: usize = 8000;
 
 /// Kernel widths tried for the body-view table, degrees.
 const VIEW_BANDWIDTHS_DEG: [f64; 3] = [1.5, 3.0, 6.0];

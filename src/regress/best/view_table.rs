@@ -12,7 +12,7 @@
 //! body views, shrunk towards zero where few rows saw that view, corrects the factor where the
 //! training has seen the view and leaves it alone where it has not.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::sync::OnceLock;
 
 use nalgebra::Vector3;
@@ -39,11 +39,10 @@ pub struct ViewTable {
     /// Kernel width, radians of angle between body views.
     pub bandwidth_rad: f64,
     pub cells: Vec<ViewCell>,
-    /// Cells by bucket of side [`REACH`] bandwidths (built on first use): a query reads the
-    /// 27 buckets around it, not every cell — a training set of random attitudes has tens of
-    /// thousands of cells.
+    /// The cells by bucket (built on first use): a query reads the buckets around it, not
+    /// every cell.
     #[serde(skip)]
-    index: OnceLock<HashMap<[i64; 3], Vec<u32>>>,
+    index: OnceLock<Index>,
 }
 
 impl PartialEq for ViewTable {
@@ -55,8 +54,53 @@ impl PartialEq for ViewTable {
 /// Kernel weights beyond this many bandwidths of angle are ignored (below 3e-4).
 const REACH: f64 = 4.0;
 
-fn bucket(v: &[f64; 3], side: f64) -> [i64; 3] {
-    [0, 1, 2].map(|k| (v[k] / side).floor() as i64)
+/// A dense grid of buckets of side [`REACH`] bandwidths over the cube [-1, 1]³, with the
+/// cells in bucket order (x, then y, then z), so the three z-neighbours of a bucket are one
+/// contiguous run.
+#[derive(Debug, Clone)]
+struct Index {
+    side: f64,
+    /// Buckets per axis.
+    g: usize,
+    /// Start of each bucket's run in `cells` (g³ + 1 entries).
+    starts: Vec<u32>,
+    /// View x, y, z, residual sum, rows of each cell, in bucket order.
+    cells: Vec<[f64; 5]>,
+}
+
+impl Index {
+    fn new(cells: &[ViewCell], bandwidth_rad: f64) -> Index {
+        let side = (REACH * bandwidth_rad).max(2.0 / 60.0);
+        let g = (2.0 / side).ceil() as usize + 1;
+        let mut keyed: Vec<(usize, [f64; 5])> = cells
+            .iter()
+            .map(|c| {
+                let [x, y, z] = Index::coords(&c.view, side, g);
+                (
+                    (x * g + y) * g + z,
+                    [c.view[0], c.view[1], c.view[2], c.sum, c.rows],
+                )
+            })
+            .collect();
+        keyed.sort_by_key(|k| k.0);
+        let mut starts = vec![0u32; g * g * g + 1];
+        for (b, _) in &keyed {
+            starts[b + 1] += 1;
+        }
+        for i in 0..g * g * g {
+            starts[i + 1] += starts[i];
+        }
+        Index {
+            side,
+            g,
+            starts,
+            cells: keyed.into_iter().map(|k| k.1).collect(),
+        }
+    }
+
+    fn coords(v: &[f64; 3], side: f64, g: usize) -> [usize; 3] {
+        v.map(|x| (((x + 1.0) / side).floor().max(0.0) as usize).min(g - 1))
+    }
 }
 
 impl ViewTable {
@@ -86,45 +130,31 @@ impl ViewTable {
         }
     }
 
-    fn index(&self) -> &HashMap<[i64; 3], Vec<u32>> {
-        self.index.get_or_init(|| {
-            let side = REACH * self.bandwidth_rad;
-            let mut index: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
-            for (i, c) in self.cells.iter().enumerate() {
-                index
-                    .entry(bucket(&c.view, side))
-                    .or_default()
-                    .push(i as u32);
-            }
-            index
-        })
-    }
-
     /// Correction of ln(measurement) at body view `b` (unit vector): the kernel mean of the
     /// residuals seen from nearby views, shrunk by [`PRIOR_ROWS`].
     pub fn correction(&self, b: &Vector3<f64>) -> f64 {
         let h = self.bandwidth_rad;
         let inv_h2 = 1.0 / (h * h);
-        // exp((cos θ − 1)/h²) ≈ exp(−θ²/2h²), cut at θ = REACH·h (chord < REACH·h: the 27
-        // buckets of that side around b hold every cell within it).
+        // exp((cos θ − 1)/h²) ≈ exp(−θ²/2h²), cut at θ = REACH·h: the chord is shorter than
+        // a bucket's side, so the 27 buckets around b hold every cell within the cut.
         let cut = 1.0 - 0.5 * (REACH * h).powi(2);
-        let centre = bucket(&[b.x, b.y, b.z], REACH * h);
-        let index = self.index();
+        let ix = self.index.get_or_init(|| Index::new(&self.cells, h));
+        let (g, c) = (ix.g, Index::coords(&[b.x, b.y, b.z], ix.side, ix.g));
+        let span = |k: usize| k.saturating_sub(1)..=(k + 1).min(g - 1);
         let (mut num, mut den) = (0.0, 0.0);
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    let key = [centre[0] + dx, centre[1] + dy, centre[2] + dz];
-                    for &i in index.get(&key).map_or(&[][..], |v| v.as_slice()) {
-                        let c = &self.cells[i as usize];
-                        let cos = b.x * c.view[0] + b.y * c.view[1] + b.z * c.view[2];
-                        if cos < cut {
-                            continue;
-                        }
-                        let k = ((cos - 1.0) * inv_h2).exp();
-                        num += k * c.sum;
-                        den += k * c.rows;
+        for x in span(c[0]) {
+            for y in span(c[1]) {
+                let row = (x * g + y) * g;
+                let (z0, z1) = (c[2].saturating_sub(1), (c[2] + 1).min(g - 1));
+                let run = ix.starts[row + z0] as usize..ix.starts[row + z1 + 1] as usize;
+                for cell in &ix.cells[run] {
+                    let cos = b.x * cell[0] + b.y * cell[1] + b.z * cell[2];
+                    if cos < cut {
+                        continue;
                     }
+                    let k = ((cos - 1.0) * inv_h2).exp();
+                    num += k * cell[3];
+                    den += k * cell[4];
                 }
             }
         }
@@ -178,28 +208,31 @@ mod tests {
             .map(|_| view(rng.gen_range(-180.0..180.0), rng.gen_range(-89.0..89.0)))
             .collect();
         let res: Vec<f64> = views.iter().map(|v| 0.1 * v.x * v.z).collect();
-        let t = ViewTable::new(&views, &res, 6f64.to_radians());
-        let brute = |b: &Vector3<f64>| {
-            let inv_h2 = 1.0 / t.bandwidth_rad.powi(2);
-            let (mut num, mut den) = (0.0, 0.0);
-            for c in &t.cells {
-                let cos = b.dot(&Vector3::from(c.view));
-                let k = ((cos - 1.0) * inv_h2).exp();
-                num += k * c.sum;
-                den += k * c.rows;
+        for bw in [1.5f64, 6.0] {
+            let t = ViewTable::new(&views, &res, bw.to_radians());
+            let brute = |b: &Vector3<f64>| {
+                let inv_h2 = 1.0 / t.bandwidth_rad.powi(2);
+                let (mut num, mut den) = (0.0, 0.0);
+                for c in &t.cells {
+                    let cos = b.dot(&Vector3::from(c.view));
+                    let k = ((cos - 1.0) * inv_h2).exp();
+                    num += k * c.sum;
+                    den += k * c.rows;
+                }
+                num / (PRIOR_ROWS + den)
+            };
+            let back: ViewTable =
+                serde_json::from_str(&serde_json::to_string(&t).unwrap()).unwrap();
+            assert_eq!(back, t);
+            for _ in 0..200 {
+                let b = view(rng.gen_range(-180.0..180.0), rng.gen_range(-89.0..89.0));
+                let (fast, slow) = (t.correction(&b), brute(&b));
+                assert!(
+                    (fast - slow).abs() < 1e-4 * (1.0 + slow.abs()),
+                    "{fast} vs {slow}"
+                );
+                assert_eq!(back.correction(&b), fast);
             }
-            num / (PRIOR_ROWS + den)
-        };
-        let back: ViewTable = serde_json::from_str(&serde_json::to_string(&t).unwrap()).unwrap();
-        assert_eq!(back, t);
-        for _ in 0..200 {
-            let b = view(rng.gen_range(-180.0..180.0), rng.gen_range(-89.0..89.0));
-            let (fast, slow) = (t.correction(&b), brute(&b));
-            assert!(
-                (fast - slow).abs() < 1e-4 * (1.0 + slow.abs()),
-                "{fast} vs {slow}"
-            );
-            assert_eq!(back.correction(&b), fast);
         }
     }
 }
