@@ -151,6 +151,7 @@ pub(super) fn ray(
 ) -> Ray {
     let d = kinv * Vector3::new(u, v, 1.0);
     let dir = (camera.r.inverse() * d).normalize();
+    let body = att.map(|a| a.rotation().inverse() * -dir);
     let j = camera.jacobian(&(camera.centre + dir));
     let g = j * j.transpose();
     Ray {
@@ -160,18 +161,18 @@ pub(super) fn ray(
             2.0 * g[(0, 0)].max(1e-300).sqrt(),
             2.0 * g[(1, 1)].max(1e-300).sqrt(),
         ],
-        phi: phi(&dir, att),
-        body: att.map(|a| a.rotation().inverse() * -dir),
+        phi: phi(&dir, body.as_ref()),
+        body,
     }
 }
 
-fn phi(dir: &Vector3<f64>, att: Option<&Attitude>) -> [f64; PHI] {
+/// View terms for the ray `dir` and `body`, the view in the body frame (see [`Ray::body`]).
+fn phi(dir: &Vector3<f64>, body: Option<&Vector3<f64>>) -> [f64; PHI] {
     let w = -dir;
     let d2 = w.z * w.z;
     let mut out = [0.0; PHI];
     out[..BODY].copy_from_slice(&[1.0, d2, d2 * d2, w.x * w.x - w.y * w.y, 2.0 * w.x * w.y]);
-    if let Some(a) = att {
-        let b = a.rotation().inverse() * w;
+    if let Some(b) = body {
         let rho2 = (b.x * b.x + b.y * b.y).max(0.0);
         let psi = b.y.atan2(b.x);
         out[BODY..].copy_from_slice(&[
@@ -328,13 +329,17 @@ fn fit_cue_beta(
         }
         least_squares::<P>(&xs, &ys, 1e-9)
     };
+    // Row i's residual under coefficients b.
+    let resid = |i: usize, basis: &[usize], with_size: bool, b: &[f64; P]| -> f64 {
+        let x = design(i, basis, with_size);
+        y[i] - x.iter().zip(b).map(|(a, c)| a * c).sum::<f64>()
+    };
     let held_out = |basis: &[usize], with_size: bool| -> (f64, Vec<f64>) {
         let mut oof = vec![0.0; rows.len()];
         for f in 0..FOLDS {
             let b = fit_on(basis, with_size, &|i| fold[i] != f);
             for i in (0..rows.len()).filter(|&i| fold[i] == f) {
-                let x = design(i, basis, with_size);
-                oof[i] = y[i] - x.iter().zip(&b).map(|(a, c)| a * c).sum::<f64>();
+                oof[i] = resid(i, basis, with_size, &b);
             }
         }
         let mse = oof.iter().map(|e| e * e).sum::<f64>() / oof.len().max(1) as f64;
@@ -357,19 +362,6 @@ fn fit_cue_beta(
         (false, oof)
     };
     let b = fit_on(basis, with_size, &|_| true);
-    let residuals = |b: &[f64; P], keep: &dyn Fn(usize) -> bool| -> (Vec<Vector3<f64>>, Vec<f64>) {
-        let views = views.expect("views");
-        (0..rows.len())
-            .filter(|&i| keep(i))
-            .map(|i| {
-                let x = design(i, basis, with_size);
-                (
-                    views[i],
-                    y[i] - x.iter().zip(b).map(|(a, c)| a * c).sum::<f64>(),
-                )
-            })
-            .unzip()
-    };
     // Tables are built from at most VIEW_TABLE_ROWS rows (an even stride): a flight has a
     // few thousand, and a synthetic set of 100 000 random attitudes would otherwise make
     // every fit and every prediction pay for 100 000 cells.
@@ -377,6 +369,14 @@ fn fit_cue_beta(
     let mut view_table = None;
     let mut oof = oof;
     if let Some(views) = views {
+        // The views and residuals under b of the rows `keep` selects.
+        let residuals =
+            |b: &[f64; P], keep: &dyn Fn(usize) -> bool| -> (Vec<Vector3<f64>>, Vec<f64>) {
+                (0..rows.len())
+                    .filter(|&i| keep(i))
+                    .map(|i| (views[i], resid(i, basis, with_size, b)))
+                    .unzip()
+            };
         // Per fold: the residuals of a fit without it, on the rows a table is built from.
         let parts: Vec<(Vec<Vector3<f64>>, Vec<f64>)> = (0..FOLDS)
             .map(|f| {
@@ -386,34 +386,30 @@ fn fit_cue_beta(
             .collect();
         // Held-out error on the same stride of rows, with and without a table of width h.
         let scored: Vec<usize> = (0..rows.len()).filter(|&i| i % stride == 0).collect();
-        let mse_of = |t: &[Option<ViewTable>]| -> f64 {
+        let mse_of = |tables: Option<&[ViewTable]>| -> f64 {
             let e2: f64 = scored
                 .iter()
                 .map(|&i| {
-                    let c = t[fold[i]].as_ref().map_or(0.0, |t| t.correction(&views[i]));
+                    let c = tables.map_or(0.0, |t| t[fold[i]].correction(&views[i]));
                     (oof[i] - c).powi(2)
                 })
                 .sum();
             e2 / scored.len().max(1) as f64
         };
-        let mut best = 0.98 * mse_of(&vec![None; FOLDS]);
+        let mut best = 0.98 * mse_of(None);
         let mut chosen = None;
         for deg in VIEW_BANDWIDTHS_DEG {
             let h = deg.to_radians();
-            let tables: Vec<Option<ViewTable>> = parts
-                .iter()
-                .map(|(v, r)| Some(ViewTable::new(v, r, h)))
-                .collect();
-            let m = mse_of(&tables);
+            let tables: Vec<ViewTable> =
+                parts.iter().map(|(v, r)| ViewTable::new(v, r, h)).collect();
+            let m = mse_of(Some(&tables));
             if m < best {
                 (best, chosen) = (m, Some((h, tables)));
             }
         }
         if let Some((h, tables)) = chosen {
             for (i, e) in oof.iter_mut().enumerate() {
-                *e -= tables[fold[i]]
-                    .as_ref()
-                    .map_or(0.0, |t| t.correction(&views[i]));
+                *e -= tables[fold[i]].correction(&views[i]);
             }
             let (v, r) = residuals(&b, &|i| i % stride == 0);
             view_table = Some(ViewTable::new(&v, &r, h));
