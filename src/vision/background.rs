@@ -359,7 +359,7 @@ impl Background {
                 }),
         );
         let src = full.data_bytes()?;
-        let drift = self.band_exposure_step(src, w, y0, y1, div, sw, sy0, r_bg);
+        let drift = self.band_exposure_step(src, w, y0..y1, sy0, r_bg);
         let out = self.full_u8.data_bytes_mut()?;
         let mut rate_row = vec![0i16; w];
         for y in y0..y1 {
@@ -415,28 +415,26 @@ impl Background {
 impl Background {
     /// The relative change this band visit makes to the learned pixels' mean, in 1/65536:
     /// rate × (median of frame / mean − 1) over a sparse sample of the pixels learned at
-    /// `r_bg` (rows `y0..y1`, processing rates from row `sy0`). The pixels that are not
+    /// `r_bg` (full-resolution `rows` of width `w`; `self.rates` starts at processing row
+    /// `sy0`). The pixels that are not
     /// learned (under the tracked drone, foreground) take the same step: exposure drift is
     /// a gain on the whole scene, and a reference frozen under a drone that hovers for a
     /// second falls 3–5 grey levels behind the sky around it (the default landing's far
     /// turn read its area 7–9 % large from that: every support pixel over the stale patch
     /// counts a few per cent covered).
-    #[allow(clippy::too_many_arguments)]
     fn band_exposure_step(
         &self,
         src: &[u8],
         w: usize,
-        y0: usize,
-        y1: usize,
-        div: usize,
-        sw: usize,
+        rows: std::ops::Range<usize>,
         sy0: usize,
         r_bg: i16,
     ) -> i32 {
+        let (div, sw) = (self.div as usize, self.learn_small.cols() as usize);
         const ROW_STEP: usize = 4;
         const COL_STEP: usize = 8;
-        let mut ratios: Vec<f32> = Vec::with_capacity((y1 - y0) * w / (ROW_STEP * COL_STEP) + 1);
-        for y in (y0..y1).step_by(ROW_STEP) {
+        let mut ratios: Vec<f32> = Vec::with_capacity(rows.len() * w / (ROW_STEP * COL_STEP) + 1);
+        for y in rows.step_by(ROW_STEP) {
             let sy = (y / div).saturating_sub(sy0);
             let Some(rrow) = self.rates.get(sy * sw..(sy + 1) * sw) else {
                 continue;

@@ -280,6 +280,11 @@ impl Component<'_> {
         self.above[r * self.w + c] == self.mark
     }
 
+    /// Pixel `i` (region order) is above threshold with the other sign: another object's.
+    fn foreign(&self, i: usize) -> bool {
+        self.above[i] != 0 && self.above[i] != self.mark
+    }
+
     /// Above threshold with all 8 neighbours above threshold: fully covered.
     fn interior(&self, r: usize, c: usize) -> bool {
         self.is_above(r, c) && self.all_3x3(r, c, |rr, cc| self.is_above(rr, cc))
@@ -303,8 +308,7 @@ impl Component<'_> {
         alpha.resize(self.w * self.h, 0.0);
         for (r, c) in self.pixels() {
             let i = r * self.w + c;
-            // Pixels above threshold with the other sign belong to another object.
-            if self.above[i] != 0 && self.above[i] != self.mark {
+            if self.foreign(i) {
                 continue;
             }
             let d = self.signed[i] as f64;
@@ -419,7 +423,7 @@ impl Component<'_> {
         let (mut a_sum, mut au, mut av, mut silhouette) = (0.0, 0.0, 0.0, 0.0);
         for (r, c) in self.pixels() {
             let i = r * self.w + c;
-            if self.above[i] != 0 && self.above[i] != self.mark {
+            if self.foreign(i) {
                 continue;
             }
             // Unclamped below: noise around the object averages to zero.
