@@ -66,6 +66,10 @@ pub struct SimArgs {
     /// Print one JSON object (DESIGN.md §4) instead of the report.
     #[arg(long)]
     pub json: bool,
+    /// Fly the landing on simulated time (the same stages, no socket, as fast as the frames
+    /// render, exactly reproducible) instead of in real time over UDP loopback.
+    #[arg(long)]
+    pub fast: bool,
 }
 
 #[derive(Debug, Args)]

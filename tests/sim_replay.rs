@@ -9,7 +9,7 @@
 use std::sync::{Arc, Mutex};
 
 use groundcam::app::replay::{replay, ReplayJob, VideoStart};
-use groundcam::app::sim::simulate;
+use groundcam::app::sim::{simulate, LandingClock};
 use groundcam::config::Settings;
 use groundcam::sim::video::write_source_mjpg;
 use groundcam::sitl::autopilot::SimAutopilot;
@@ -40,7 +40,14 @@ fn sim_short_then_replay_of_a_generated_log() {
 
     // --- sim ---
     let out = dir.path().join("sim");
-    let report = simulate(&scenario, &settings, &out, &mut std::io::sink()).unwrap();
+    let report = simulate(
+        &scenario,
+        &settings,
+        &out,
+        LandingClock::RealTime,
+        &mut std::io::sink(),
+    )
+    .unwrap();
     let s = &report.score;
     eprintln!(
         "sim short: h p95 {:.2} m, v p95 {:.2} m, first {:?} s, coverage {:.3}, rate {:.1} Hz, good {}, latency p50 {:.2} ms p99 {:.2} ms; unsmoothed h p95 {:.2} m",

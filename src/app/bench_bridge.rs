@@ -5,7 +5,7 @@
 //! This is the figure VISO_DELAY_MS / EKF2_EV_DELAY are set from, plus the camera's own
 //! exposure-to-delivery delay.
 
-use crate::app::sim::{load_scenario, simulate};
+use crate::app::sim::{load_scenario, simulate, LandingClock};
 use crate::cli::BenchBridgeArgs;
 use crate::config::Settings;
 use crate::error::Error;
@@ -26,7 +26,13 @@ pub fn run(args: &BenchBridgeArgs, settings: &Settings) -> anyhow::Result<()> {
     };
     let scenario = load_scenario(Some(&args.scenario))?;
     let out = std::env::temp_dir().join(format!("groundcam-bench-bridge-{}", std::process::id()));
-    let report = simulate(&scenario, settings, &out, &mut std::io::sink());
+    let report = simulate(
+        &scenario,
+        settings,
+        &out,
+        LandingClock::RealTime,
+        &mut std::io::sink(),
+    );
     let _ = std::fs::remove_dir_all(&out);
     let report = report?;
     let b = &report.bridge_latency_ms;

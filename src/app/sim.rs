@@ -36,6 +36,7 @@ use crate::regress::settings::SplitKind;
 use crate::regress::RegressorKind;
 use crate::session::{SessionInfo, SessionPaths};
 use crate::sitl::autopilot::SimAutopilot;
+use crate::sitl::offline::{fly_offline, OfflineSetup};
 use crate::sitl::scenario::Scenario;
 use crate::sitl::score::{score, RunScore, ScoreInput};
 use crate::sitl::trajectory::Phase;
@@ -104,6 +105,7 @@ pub fn simulate(
     scenario: &Scenario,
     settings: &Settings,
     out_dir: &Path,
+    timing: LandingClock,
     log: &mut dyn std::io::Write,
 ) -> Result<SimReport> {
     std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, "create", e))?;
@@ -149,7 +151,14 @@ pub fn simulate(
         end_s - begin_s,
         first_outage.0 - begin_s
     ));
-    let landing = fly_landing(&world, settings, &model_path, out_dir, begin_s, end_s)?;
+    let landing = match timing {
+        LandingClock::RealTime => {
+            fly_landing(&world, settings, &model_path, out_dir, begin_s, end_s)?
+        }
+        LandingClock::Simulated => {
+            fly_landing_offline(&world, settings, &model_path, out_dir, begin_s, end_s)?
+        }
+    };
     step.finish();
 
     // 3. Scores.
@@ -267,6 +276,15 @@ fn record_collection(
     Ok((s.frames, s.with_track))
 }
 
+/// How the landing is flown.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LandingClock {
+    /// In real time, the vehicle on a UDP loopback socket (what a user's bridge does).
+    RealTime,
+    /// On simulated time, no socket ([`crate::sitl::offline`]): reproducible, fast.
+    Simulated,
+}
+
 struct Landing {
     vehicle: SimAutopilot,
     vision: Vec<crate::sitl::vehicle::ReceivedVision>,
@@ -324,6 +342,56 @@ fn fly_landing(
     })
 }
 
+/// The landing on simulated time: the same world, vehicle and bridge stages as
+/// [`fly_landing`], stepped by [`crate::sitl::offline::fly_offline`].
+fn fly_landing_offline(
+    world: &Arc<World>,
+    settings: &Settings,
+    model_path: &Path,
+    out_dir: &Path,
+    begin_s: f64,
+    end_s: f64,
+) -> Result<Landing> {
+    let (estimator, file) = estimator_for(model_path, settings)?;
+    let mut vehicle = SimAutopilot::from_scenario(&world.scenario)?;
+    let begin_us = (begin_s * 1e6).round() as u64;
+    let _ = run_offline(&mut vehicle, begin_us);
+    let start_us = OFFLINE_START_US;
+    let truth = Arc::new(Mutex::new(Vec::new()));
+    let source = WorldSource::new(
+        world.clone(),
+        &[(begin_s, end_s)],
+        Timing::Free {
+            base_us: start_us as i64,
+        },
+        truth.clone(),
+    );
+    let flight = fly_offline(
+        vehicle,
+        settings,
+        estimator,
+        Box::new(source),
+        OfflineSetup {
+            begin_us,
+            start_us,
+            site: site_point(&file),
+            unix_at_zero_us: (world.scenario.start_unix_s * 1e6).round() as u64,
+            tlog: Some(out_dir.join("landing.tlog")),
+        },
+    )?;
+    let frames = truth.lock().unwrap().clone();
+    Ok(Landing {
+        vehicle: flight.vehicle,
+        vision: flight.vision,
+        start_us: flight.start_us,
+        frames,
+        bridge: flight.bridge,
+    })
+}
+
+/// The bridge's monotonic µs at vehicle time 0 on simulated time (any positive constant).
+const OFFLINE_START_US: u64 = 1_000_000_000;
+
 /// Print the short human report.
 pub fn print_report(r: &SimReport, w: &mut dyn std::io::Write) -> std::io::Result<()> {
     let s = &r.score;
@@ -375,10 +443,15 @@ pub fn run(args: &SimArgs, settings: &Settings) -> anyhow::Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("sim-out").join(&scenario.name));
-    let report = if args.json {
-        simulate(&scenario, settings, &out, &mut std::io::stderr())?
+    let timing = if args.fast {
+        LandingClock::Simulated
     } else {
-        simulate(&scenario, settings, &out, &mut std::io::stdout())?
+        LandingClock::RealTime
+    };
+    let report = if args.json {
+        simulate(&scenario, settings, &out, timing, &mut std::io::stderr())?
+    } else {
+        simulate(&scenario, settings, &out, timing, &mut std::io::stdout())?
     };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);

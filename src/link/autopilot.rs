@@ -19,7 +19,9 @@ use mavlink::MavHeader;
 use super::apm::{self, MavAutopilot, MavCmd, MavMessage, MavType};
 use super::gnss_monitor::GnssState;
 use super::settings::LinkSettings;
-use super::vehicle::{command_long, Attitude, GeoPoint, Stamped, Target, VehicleView};
+use super::vehicle::{
+    command_long, Attitude, GeoPoint, Stamped, Target, VehiclePosition, VehicleView,
+};
 use crate::config::AutoOr;
 
 /// Longest step back of `time_boot_ms` that is still taken as reordering, not a reboot, ms.
@@ -392,6 +394,11 @@ impl AutopilotTracker {
             reset_epoch: self.reset_epoch,
             reboots: self.reboots,
             last_heartbeat_us: self.last_heartbeat,
+            position: self.global_position.as_ref().map(|g| Stamped {
+                t_us: g.t_us,
+                value: VehiclePosition::from_global(&g.value),
+            }),
+            last_good_position: None,
         }
     }
 

@@ -54,6 +54,7 @@ pub mod framing;
 pub mod gnss_monitor;
 pub mod heartbeat;
 pub mod session;
+pub mod session_core;
 pub mod settings;
 pub mod signing;
 pub mod transport;
@@ -67,6 +68,7 @@ pub use edge::{
 };
 pub use gnss_monitor::GnssState;
 pub use session::{Session, SessionConfig, SessionEvent};
+pub use session_core::SessionCore;
 pub use url::LinkUrl;
 pub use vehicle::{GeoPoint, VehicleView};
 pub use vision_sender::{PositionSample, VisionSender};

@@ -1,9 +1,10 @@
-//! The autopilot session: one task that runs the pure link stages against an
+//! The autopilot session: one task that runs the pure [`SessionCore`] against an
 //! [`AutopilotLink`] and publishes what the camera pipeline needs.
 //!
-//! It feeds every received message to the [`AutopilotTracker`] and the [`GnssMonitor`],
-//! sends our heartbeat, stream and origin requests, EKF source-set switches and (opt-in) the
-//! origin, and publishes a [`VehicleView`] through a `watch` channel. The camera pipeline
+//! The core feeds every received message to the autopilot tracker and the GNSS monitor and
+//! asks for our heartbeat, stream and origin requests, EKF source-set switches and (opt-in)
+//! the origin; this task writes them and publishes a [`VehicleView`] through a `watch`
+//! channel. The camera pipeline
 //! reads the view once per frame (a copy of a few dozen bytes) and passes it to
 //! [`super::vision_sender::VisionSender::decide`]; it never waits on this task.
 //!
@@ -18,16 +19,15 @@ use std::time::Duration;
 
 use tokio::sync::{broadcast, watch};
 
-use super::apm::{MavCmd, MavMessage, MavResult};
-use super::autopilot::{AutopilotTracker, RebootCause, TrackerConfig, TrackerEvent};
-use super::commands::{OriginSetter, SourceSwitcher, SwitchOutcome};
-use super::edge::{AutopilotLink, Inbox, LinkState, Received};
-use super::gnss_monitor::{GnssMonitor, GnssState, GnssTransition};
-use super::heartbeat::{companion_heartbeat, HeartbeatSchedule};
+use super::autopilot::RebootCause;
+use super::commands::SwitchOutcome;
+use super::edge::{AutopilotLink, Inbox, LinkState};
+use super::gnss_monitor::GnssTransition;
+use super::session_core::SessionCore;
 use super::settings::{GnssSettings, LinkSettings, SenderSettings};
 use super::vehicle::{GeoPoint, Target, VehicleView};
 use crate::clock::SharedClock;
-use crate::config::{AutoOr, Settings};
+use crate::config::Settings;
 
 /// What a session needs to run.
 #[derive(Debug, Clone)]
@@ -119,18 +119,9 @@ impl Session {
 struct Runner<L> {
     link: L,
     clock: SharedClock,
-    cfg: SessionConfig,
-    tracker: AutopilotTracker,
-    gnss: GnssMonitor,
-    switcher: SourceSwitcher,
-    origin_setter: OriginSetter,
-    heartbeat: HeartbeatSchedule,
+    core: SessionCore,
     view_tx: watch::Sender<VehicleView>,
     events: broadcast::Sender<SessionEvent>,
-    outbox: Vec<MavMessage>,
-    interval_refusals: u32,
-    last_tick_us: u64,
-    t_floor: u64,
 }
 
 impl<L: AutopilotLink> Runner<L> {
@@ -142,26 +133,16 @@ impl<L: AutopilotLink> Runner<L> {
         events: broadcast::Sender<SessionEvent>,
     ) -> Self {
         Runner {
-            tracker: AutopilotTracker::new(TrackerConfig::from_settings(&cfg.link)),
-            gnss: GnssMonitor::new(cfg.gnss.clone()),
-            switcher: SourceSwitcher::from_settings(&cfg.sender),
-            origin_setter: OriginSetter::from_settings(&cfg.sender),
-            heartbeat: HeartbeatSchedule::new(),
+            core: SessionCore::new(cfg, link.identity()),
             link,
             clock,
-            cfg,
             view_tx,
             events,
-            outbox: Vec::new(),
-            interval_refusals: 0,
-            last_tick_us: 0,
-            t_floor: 0,
         }
     }
 
     async fn run(mut self, mut inbox: Inbox) {
-        let mut tick = tokio::time::interval(self.cfg.tick);
-        let tick_us = self.cfg.tick.as_micros() as u64;
+        let mut tick = tokio::time::interval(self.core.config().tick);
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         loop {
             // Received messages first (their timestamps are when they arrived, so judging
@@ -170,17 +151,24 @@ impl<L: AutopilotLink> Runner<L> {
                 biased;
                 r = inbox.recv() => match r {
                     Some(r) => {
-                        self.on_received(&r);
-                        if self.clock.monotonic_us() >= self.last_tick_us + tick_us {
-                            self.on_tick();
+                        self.core.on_received(r.t_us, &r.header, &r.message);
+                        if self.core.tick_due(self.clock.monotonic_us()) {
+                            self.tick();
                         }
                     }
                     None => break,
                 },
-                _ = tick.tick() => self.on_tick(),
+                _ = tick.tick() => self.tick(),
+            }
+            if let Some(sys) = self.core.take_identity_change() {
+                self.link.set_system_id(sys);
+                self.core.set_identity(self.link.identity());
+            }
+            for e in self.core.take_events() {
+                let _ = self.events.send(e);
             }
             self.publish();
-            for m in std::mem::take(&mut self.outbox) {
+            for m in self.core.take_outbox() {
                 if let Err(e) = self.link.send(&m).await {
                     // The link logs its own state changes; a dropped request is retried.
                     tracing::debug!("not sent ({e}): {}", mavlink::Message::message_name(&m));
@@ -189,178 +177,21 @@ impl<L: AutopilotLink> Runner<L> {
         }
     }
 
-    fn emit(&self, e: SessionEvent) {
-        let _ = self.events.send(e);
+    fn tick(&mut self) {
+        self.core.on_tick(
+            self.clock.monotonic_us(),
+            self.clock.unix_us(),
+            self.link.state() == LinkState::Up,
+        );
     }
 
     fn publish(&self) {
-        let view = self.tracker.view(self.gnss.state());
+        let view = self.core.view();
         self.view_tx.send_if_modified(|v| {
             let changed = *v != view;
             *v = view;
             changed
         });
-    }
-
-    /// Time as the pure stages see it: never earlier than anything they were already given
-    /// (a message stamped by the reader just before a tick is processed just after it).
-    fn monotonic(&mut self, t: u64) -> u64 {
-        self.t_floor = self.t_floor.max(t);
-        self.t_floor
-    }
-
-    fn on_received(&mut self, r: &Received) {
-        let t = self.monotonic(r.t_us);
-        let mut events = Vec::new();
-        let ours = self
-            .tracker
-            .on_message(t, &r.header, &r.message, &mut events);
-        for e in events {
-            self.on_tracker_event(t, e);
-        }
-        if !ours {
-            return;
-        }
-        let tr = match &r.message {
-            MavMessage::GPS_RAW_INT(g) => self.gnss.on_gps_raw(t, g),
-            MavMessage::GPS2_RAW(g) => self.gnss.on_gps2_raw(t, g),
-            MavMessage::EKF_STATUS_REPORT(e) => self.gnss.on_ekf_status(t, e),
-            MavMessage::COMMAND_ACK(ack) => {
-                let (our_sys, our_comp) = self.link.identity();
-                let for_us = (ack.target_system == 0 || ack.target_system == our_sys)
-                    && (ack.target_component == 0 || ack.target_component == our_comp);
-                if for_us {
-                    self.on_ack(t, ack);
-                }
-                None
-            }
-            _ => None,
-        };
-        if let Some(tr) = tr {
-            self.on_gnss_transition(tr);
-        }
-    }
-
-    fn on_ack(&mut self, t: u64, ack: &super::apm::COMMAND_ACK_DATA) {
-        if let Some(out) = self.switcher.on_ack(t, ack) {
-            self.on_switch_outcome(out);
-            return;
-        }
-        let refused = !matches!(
-            ack.result,
-            MavResult::MAV_RESULT_ACCEPTED | MavResult::MAV_RESULT_IN_PROGRESS
-        );
-        if ack.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL && refused {
-            self.interval_refusals += 1;
-            if self.interval_refusals == 1 {
-                tracing::warn!(
-                    "the autopilot refused MAV_CMD_SET_MESSAGE_INTERVAL ({:?}); configure its \
-                     stream rates (SRx_*) instead",
-                    ack.result
-                );
-            }
-        } else {
-            tracing::debug!("COMMAND_ACK {:?}: {:?}", ack.command, ack.result);
-        }
-    }
-
-    fn on_tracker_event(&mut self, t: u64, e: TrackerEvent) {
-        match e {
-            TrackerEvent::TargetSelected(target) => {
-                tracing::info!(
-                    "serving autopilot system {} component {} ({:?}, {:?})",
-                    target.system,
-                    target.component,
-                    target.autopilot,
-                    target.mavtype
-                );
-                self.gnss.note_autopilot(t);
-                if self.cfg.link.system_id == AutoOr::Auto {
-                    self.link.set_system_id(target.system);
-                }
-                self.emit(SessionEvent::TargetSelected(target));
-            }
-            TrackerEvent::Rebooted(cause) => {
-                tracing::warn!(
-                    "autopilot reboot detected ({cause:?}): reading the EKF origin again"
-                );
-                self.switcher.on_reboot(self.gnss.state());
-                self.emit(SessionEvent::Rebooted(cause));
-            }
-            TrackerEvent::OriginReceived { origin, changed } => {
-                tracing::info!(
-                    "EKF origin {:.7}, {:.7}, {:.2} m AMSL{}",
-                    origin.lat_deg,
-                    origin.lon_deg,
-                    origin.alt_msl_m,
-                    if changed { " (changed)" } else { "" }
-                );
-                self.emit(SessionEvent::OriginReceived { origin, changed });
-            }
-        }
-    }
-
-    fn on_gnss_transition(&mut self, tr: GnssTransition) {
-        if tr.to == GnssState::Degraded {
-            tracing::warn!("{tr}");
-        } else {
-            tracing::info!("{tr}");
-        }
-        self.switcher.on_gnss(&tr);
-        self.emit(SessionEvent::Gnss(tr));
-    }
-
-    fn on_switch_outcome(&mut self, out: SwitchOutcome) {
-        match out {
-            SwitchOutcome::Accepted { set, attempts } => {
-                tracing::info!("EKF source set {set} accepted (after {attempts} attempt(s))")
-            }
-            SwitchOutcome::Rejected { set, result, .. } => {
-                tracing::warn!("EKF source set {set} refused by the autopilot: {result:?}")
-            }
-            SwitchOutcome::TimedOut { set, attempts } => tracing::warn!(
-                "EKF source set {set}: no COMMAND_ACK after {attempts} attempts; giving up"
-            ),
-        }
-        self.emit(SessionEvent::SourceSwitch(out));
-    }
-
-    fn on_tick(&mut self) {
-        let t = self.monotonic(self.clock.monotonic_us());
-        self.last_tick_us = t;
-        if self.heartbeat.due(t) {
-            self.outbox.push(companion_heartbeat());
-        }
-        self.tracker.poll(t, &mut self.outbox);
-        if let Some(tr) = self.gnss.poll(t) {
-            self.on_gnss_transition(tr);
-        }
-        // Attempts are only spent while frames can be written: a switch asked for during a
-        // link outage goes out when the link is back.
-        if self.link.state() == LinkState::Up {
-            let target = self.tracker.target();
-            let (cmd, outcome) = self.switcher.poll(t, target.as_ref());
-            self.outbox.extend(cmd);
-            if let Some(out) = outcome {
-                self.on_switch_outcome(out);
-            }
-        }
-        let view = self.tracker.view(self.gnss.state());
-        if let Some(m) =
-            self.origin_setter
-                .poll(t, self.clock.unix_us(), &view, self.cfg.site_origin)
-        {
-            let site = self.cfg.site_origin.expect("only sent with a site origin");
-            tracing::warn!(
-                "no EKF origin from the autopilot and GNSS degraded: setting it to the site \
-                 origin {:.7}, {:.7}, {:.2} m AMSL",
-                site.lat_deg,
-                site.lon_deg,
-                site.alt_msl_m
-            );
-            self.outbox.push(m);
-            self.emit(SessionEvent::OriginSet(site));
-        }
     }
 }
 
@@ -368,8 +199,9 @@ impl<L: AutopilotLink> Runner<L> {
 mod tests {
     use std::sync::Arc;
 
-    use super::super::apm;
+    use super::super::apm::{self, MavCmd, MavMessage, MavResult};
     use super::super::edge::{FakeLink, FakePeer, SentMessage};
+    use super::super::gnss_monitor::GnssState;
     use super::*;
     use crate::clock::ManualClock;
 

@@ -91,6 +91,37 @@ pub struct Stamped<T> {
     pub value: T,
 }
 
+/// The vehicle's own position estimate, from its GLOBAL_POSITION_INT.
+///
+/// With GNSS good this is the EKF's GNSS-aided position; without it, whatever the EKF fuses
+/// (dead reckoning, or our own estimates on source set 2). Its altitude stays valid without
+/// GNSS when the EKF's height source is the barometer (`EK3_SRCn_POSZ = 1`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VehiclePosition {
+    /// WGS84 degrees.
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    /// Altitude above mean sea level, metres.
+    pub alt_msl_m: f64,
+    /// Altitude above home, metres.
+    pub relative_alt_m: f64,
+    /// Velocity north, east, down, m/s.
+    pub vel_ned_mps: [f64; 3],
+}
+
+impl VehiclePosition {
+    /// From GLOBAL_POSITION_INT's degE7 / mm / cm/s fields.
+    pub fn from_global(g: &apm::GLOBAL_POSITION_INT_DATA) -> VehiclePosition {
+        VehiclePosition {
+            lat_deg: g.lat as f64 * 1e-7,
+            lon_deg: g.lon as f64 * 1e-7,
+            alt_msl_m: g.alt as f64 * 1e-3,
+            relative_alt_m: g.relative_alt as f64 * 1e-3,
+            vel_ned_mps: [g.vx, g.vy, g.vz].map(|v| v as f64 * 0.01),
+        }
+    }
+}
+
 /// What the camera pipeline needs to know about the vehicle, as one small copyable snapshot.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VehicleView {
@@ -106,6 +137,11 @@ pub struct VehicleView {
     pub reboots: u32,
     /// Monotonic µs of the target's last HEARTBEAT.
     pub last_heartbeat_us: Option<u64>,
+    /// The vehicle's latest position estimate (GLOBAL_POSITION_INT).
+    pub position: Option<Stamped<VehiclePosition>>,
+    /// Its latest position estimate received while GNSS was good and passing every check:
+    /// the last position known independently of the camera.
+    pub last_good_position: Option<Stamped<VehiclePosition>>,
 }
 
 impl Default for VehicleView {
@@ -118,6 +154,8 @@ impl Default for VehicleView {
             reset_epoch: 0,
             reboots: 0,
             last_heartbeat_us: None,
+            position: None,
+            last_good_position: None,
         }
     }
 }

@@ -52,6 +52,7 @@ pub mod flight;
 pub mod gnss;
 pub mod log_camera;
 pub mod noise;
+pub mod offline;
 pub mod peer;
 pub mod replay;
 pub mod responder;
