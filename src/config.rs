@@ -13,6 +13,7 @@ use serde::{Deserialize, Deserializer, Serialize};
 
 use crate::bridge::BridgeSettings;
 use crate::error::{Error, Result};
+use crate::integrity::IntegritySettings;
 use crate::link::settings::{GnssSettings, LinkSettings, SenderSettings};
 use crate::regress::settings::{RegressionSettings, TrainingSettings};
 use crate::smooth::SmootherSettings;
@@ -49,6 +50,8 @@ pub struct Settings {
     pub vision: VisionSettings,
     /// 2D tracking.
     pub tracking: TrackingSettings,
+    /// The integrity gate between the regressor and the sender.
+    pub integrity: IntegritySettings,
 }
 
 /// Image geometry of the ground camera.
@@ -109,7 +112,8 @@ impl Settings {
         self.gnss.validate(&c)?;
         self.sender.validate(&c)?;
         self.vision.validate(&c, &self.camera)?;
-        self.tracking.validate(&c)
+        self.tracking.validate(&c)?;
+        self.integrity.validate(&c)
     }
 }
 

@@ -13,6 +13,7 @@ pub mod config;
 pub mod error;
 pub mod features;
 pub mod geo;
+pub mod integrity;
 pub mod link;
 pub mod regress;
 pub mod session;

@@ -68,6 +68,9 @@ pub struct Smoothed {
     pub velocity: Vector3<f64>,
     /// Per-axis position σ, metres.
     pub sigma: Vector3<f64>,
+    /// Per-axis velocity σ, m/s (the start's `initial_speed_sigma` after a restart; infinite
+    /// when the smoother is off and knows no velocity).
+    pub velocity_sigma: Vector3<f64>,
     /// Whether this measurement was rejected by the gate (the output is then the prediction).
     pub rejected: bool,
     /// Whether the filter restarted on this measurement.
@@ -119,6 +122,7 @@ impl Smoother {
             ned: *z,
             velocity: Vector3::zeros(),
             sigma: *sigma,
+            velocity_sigma: Vector3::repeat(self.s.initial_speed_sigma),
             rejected: false,
             restarted: true,
         }
@@ -134,6 +138,7 @@ impl Smoother {
                 ned: z,
                 velocity: Vector3::zeros(),
                 sigma,
+                velocity_sigma: Vector3::repeat(f64::INFINITY),
                 rejected: false,
                 restarted: false,
             };
@@ -200,6 +205,11 @@ impl Smoother {
                 axes[0].p[(0, 0)].sqrt(),
                 axes[1].p[(0, 0)].sqrt(),
                 axes[2].p[(0, 0)].sqrt(),
+            ),
+            velocity_sigma: Vector3::new(
+                axes[0].p[(1, 1)].sqrt(),
+                axes[1].p[(1, 1)].sqrt(),
+                axes[2].p[(1, 1)].sqrt(),
             ),
             rejected,
             restarted: false,

@@ -63,6 +63,8 @@ pub struct SimReport {
     pub bridge_latency_ms: LatencyPair,
     /// Detection + tracking per frame on the landing, ms (p50).
     pub processing_p50_ms: f64,
+    /// Estimates the integrity gate refused on the landing, by reason.
+    pub refused: crate::integrity::RefusalCounts,
     /// The trained model's validation (random and time-blocked splits) on the collection.
     pub training: Validation,
     /// Collection frames with a confirmed track / labelled for training.
@@ -184,6 +186,12 @@ pub fn simulate(
             t_s.push(t);
         }
     }
+    write_estimates_csv(
+        &out_dir.join("estimates.csv"),
+        &landing.bridge.estimates,
+        &t_s,
+        &truth,
+    )?;
     let camera = origin.map(|o| {
         SiteToEkf::new(
             scenario.site_origin(),
@@ -214,6 +222,7 @@ pub fn simulate(
             p99: landing.bridge.latency.p99,
         },
         processing_p50_ms: landing.bridge.processing.p50,
+        refused: landing.bridge.refusals,
         training: model.validation.clone(),
         collection_frames: frames,
         collection_tracked: tracked,
@@ -392,6 +401,37 @@ fn fly_landing_offline(
 /// The bridge's monotonic µs at vehicle time 0 on simulated time (any positive constant).
 const OFFLINE_START_US: u64 = 1_000_000_000;
 
+/// One row per estimate the bridge sent: capture time (vehicle s), track, position sent,
+/// its σ, the regressor's own position and the truth (EKF-origin NED, m).
+fn write_estimates_csv(
+    path: &Path,
+    sent: &[crate::bridge::SentEstimate],
+    t_s: &[f64],
+    truth: &[Vector3<f64>],
+) -> Result<()> {
+    let mut w = csv::Writer::from_path(path)
+        .map_err(|e| Error::Runtime(format!("{}: {e}", path.display())))?;
+    let err = |e: csv::Error| Error::Runtime(format!("{}: {e}", path.display()));
+    w.write_record([
+        "t", "frame", "track", "n", "e", "d", "sigma_n", "sigma_e", "sigma_d", "raw_n", "raw_e",
+        "raw_d", "true_n", "true_e", "true_d",
+    ])
+    .map_err(err)?;
+    for ((e, t), p) in sent.iter().zip(t_s).zip(truth) {
+        let mut row = vec![format!("{t:.3}"), e.frame.to_string(), e.track.to_string()];
+        row.extend(
+            e.ned
+                .iter()
+                .chain(&e.sigma)
+                .chain(&e.raw_ned)
+                .chain(p.iter())
+                .map(|x| format!("{x:.3}")),
+        );
+        w.write_record(&row).map_err(err)?;
+    }
+    w.flush().map_err(|e| Error::io(path, "write", e))
+}
+
 /// Print the short human report.
 pub fn print_report(r: &SimReport, w: &mut dyn std::io::Write) -> std::io::Result<()> {
     let s = &r.score;
@@ -416,6 +456,18 @@ pub fn print_report(r: &SimReport, w: &mut dyn std::io::Write) -> std::io::Resul
         "  error (sent, smoothed): horizontal p95 {:.2} m, vertical p95 {:.2} m | MAD n {:.2} e {:.2} d {:.2} m",
         s.metrics.horizontal_p95, m.d.p95, m.n.mad, m.e.mad, m.d.mad
     )?;
+    let i = &s.integrity;
+    writeln!(
+        w,
+        "  integrity: {} estimates off by more than max(5 m, 4σ), largest error {:.2} m | ±1.96σ held {:.0}/{:.0}/{:.0} % of n/e/d errors | refused {} ({})",
+        i.violations,
+        i.max_error_m,
+        100.0 * i.sigma_coverage[0],
+        100.0 * i.sigma_coverage[1],
+        100.0 * i.sigma_coverage[2],
+        r.refused.total(),
+        r.refused.summary()
+    )?;
     let u = &r.metrics_unsmoothed;
     writeln!(
         w,
@@ -429,7 +481,7 @@ pub fn print_report(r: &SimReport, w: &mut dyn std::io::Write) -> std::io::Resul
     )?;
     writeln!(
         w,
-        "  wrote {}/metrics.json, model.json, collect/ (session), landing.tlog, plots/",
+        "  wrote {}/metrics.json, estimates.csv, model.json, collect/ (session), landing.tlog, plots/",
         r.out_dir.display()
     )
 }

@@ -1,21 +1,29 @@
 //! The bridge's per-frame decision, pure: the primary track's observation of one frame and
-//! the vehicle view in, at most one VISION_POSITION_ESTIMATE out.
+//! the vehicle view in, at most one VISION_POSITION_ESTIMATE out, and where the drone should
+//! be in the next frame.
 //!
 //! [`super::run::run_bridge`] calls it from its I/O loop; the offline SITL driver
 //! ([`crate::sitl::offline`]) calls it on simulated time. Both therefore send exactly what
-//! this decides: observation → [`Estimator`] (regressor, smoother, EKF frame) →
-//! [`VisionSender`] (GNSS state, staleness, rate cap, reset_counter).
+//! this decides: observation → regressor → [`IntegrityGate`] (can this be the drone?) →
+//! smoother → EKF frame → [`VisionSender`] (GNSS state, staleness, rate cap). A refused
+//! estimate sends nothing and moves nothing.
 
 use nalgebra::Vector3;
 use serde::Serialize;
 
 use super::estimator::Estimator;
 use crate::config::Settings;
+use crate::geo::LocalNed;
+use crate::integrity::image_prior::image_prior;
+use crate::integrity::{
+    self, GateContext, IntegrityGate, Reference, ReferenceKind, Refusal, RefusalCounts, Verdict,
+};
 use crate::link::apm::MavMessage;
+use crate::link::settings::GnssSettings;
 use crate::link::vision_sender::SenderCounters;
 use crate::link::{PositionSample, VehicleView, VisionSender};
 use crate::regress::{Attitude, Observation};
-use crate::tracking::TrackObservation;
+use crate::tracking::{ImagePrior, TrackObservation};
 
 /// Oldest ATTITUDE (receipt time vs the frame's capture time, µs) the regressor is given. At
 /// the usual 10–50 Hz the latest sample is at most tens of ms old; one older than this means
@@ -54,20 +62,47 @@ pub struct Outgoing {
 /// The per-frame state of the bridge.
 pub struct BridgeCore {
     estimator: Estimator,
+    gate: IntegrityGate,
     sender: VisionSender,
+    gnss: GnssSettings,
+    site: Option<LocalNed>,
     last_tracked_us: Option<i64>,
     current_track: Option<u64>,
+    last_frame_us: Option<i64>,
+    frame_period_us: i64,
+    prior: Option<ImagePrior>,
+    refusing: Option<(u64, Refusal)>,
 }
+
+/// Frame period assumed before two frames have been seen, µs (25 fps).
+const DEFAULT_FRAME_PERIOD_US: i64 = 40_000;
 
 impl BridgeCore {
     /// A bridge deciding with `settings` and estimating with `estimator`.
     pub fn new(settings: &Settings, estimator: Estimator) -> BridgeCore {
         BridgeCore {
+            site: estimator.site_origin().map(LocalNed::new),
             estimator,
+            gate: IntegrityGate::new(&settings.integrity),
             sender: VisionSender::new(settings.sender.clone()),
+            gnss: settings.gnss.clone(),
             last_tracked_us: None,
             current_track: None,
+            last_frame_us: None,
+            frame_period_us: DEFAULT_FRAME_PERIOD_US,
+            prior: None,
+            refusing: None,
         }
+    }
+
+    /// Estimates refused by the integrity gate so far, by reason.
+    pub fn refusals(&self) -> RefusalCounts {
+        self.gate.counts()
+    }
+
+    /// Where the drone should be in the next frame (for the tracker and the background).
+    pub fn image_prior(&self) -> Option<ImagePrior> {
+        self.prior
     }
 
     /// The track whose estimates are being produced, if any.
@@ -89,16 +124,48 @@ impl BridgeCore {
         obs: Option<&TrackObservation>,
         view: &VehicleView,
     ) -> Option<Outgoing> {
-        let Some(o) = obs else {
+        if let Some(last) = self.last_frame_us {
+            let dt = frame_t_us - last;
+            if dt > 0 {
+                self.frame_period_us = dt;
+            }
+        }
+        self.last_frame_us = Some(frame_t_us);
+        let ctx = match &self.site {
+            Some(site) => integrity::context(view, site, self.gate.settings(), &self.gnss),
+            None => GateContext::default(),
+        };
+        let out = obs.and_then(|o| self.decide(now_us, o, view, &ctx));
+        if obs.is_none() {
             let lost = self
                 .last_tracked_us
                 .is_some_and(|t| frame_t_us - t > TRACK_LOST_AFTER_US);
             if lost && self.current_track.take().is_some() {
                 self.estimator.reset();
             }
-            return None;
-        };
-        self.last_tracked_us = Some(frame_t_us);
+        }
+        let next_us = frame_t_us + self.frame_period_us;
+        let att = attitude_at(view, next_us);
+        self.prior = self.gate.expected(next_us, &ctx).and_then(|p| {
+            image_prior(
+                self.estimator.model(),
+                next_us,
+                &p,
+                self.gate.settings().gate_sigmas,
+                att.as_ref(),
+            )
+        });
+        out
+    }
+
+    fn decide(
+        &mut self,
+        now_us: u64,
+        o: &TrackObservation,
+        view: &VehicleView,
+        ctx: &GateContext,
+    ) -> Option<Outgoing> {
+        self.last_tracked_us = Some(o.t_us);
         self.current_track = Some(o.track);
         let observation = Observation {
             u: o.u,
@@ -106,23 +173,40 @@ impl BridgeCore {
             area: o.area,
             w: Some(o.w as f64),
             h: Some(o.h as f64),
-            att: view
-                .attitude
-                .filter(|a| (a.t_us as i64 - o.t_us).abs() <= ATTITUDE_MAX_AGE_US)
-                .map(|a| {
-                    let (roll, pitch, yaw) = a.at(o.t_us);
-                    Attitude { roll, pitch, yaw }
-                }),
+            att: attitude_at(view, o.t_us),
         };
-        let est = self
+        let est = self.estimator.predict(&observation);
+        let input = integrity::input(self.estimator.model(), o.t_us, o.track, &observation, &est);
+        let sigma_scale = match self.gate.check(&input, ctx) {
+            Verdict::Refuse(r) => {
+                self.note_refusal(o.track, r);
+                return None;
+            }
+            Verdict::Accept { sigma_scale } => sigma_scale,
+        };
+        self.note_accepted(o.track);
+        let sm = self.estimator.smooth(o.t_us, o.track, &est);
+        let max_speed = self.gate.settings().max_speed_mps;
+        self.gate.commit(
+            o.track,
+            Reference {
+                t_us: o.t_us,
+                position: sm.ned,
+                velocity: sm.velocity,
+                sigma_m: sm.sigma,
+                velocity_sigma_mps: sm.velocity_sigma.map(|v| v.min(max_speed)),
+                kind: ReferenceKind::Track(o.track),
+            },
+        );
+        let (ned, sigma) = self.estimator.to_ekf(&sm.ned, &sm.sigma, view.origin)?;
+        let raw = self
             .estimator
-            .process(o.t_us, o.track, &observation, view.origin);
-        let (ned, sigma) = est.ekf?;
-        let raw = est.raw_ekf.unwrap_or(ned);
+            .to_ekf(&est.ned, &est.sigma, view.origin)
+            .map_or(ned, |r| r.0);
         let sample = PositionSample {
             capture_t_us: o.t_us.max(0) as u64,
             ned_m: to_array(ned),
-            sigma_m: to_array(sigma),
+            sigma_m: to_array(sigma * sigma_scale),
             track_id: o.track,
         };
         let message = self.sender.decide_message(now_us, &sample, view).ok()?;
@@ -139,6 +223,47 @@ impl BridgeCore {
             },
         })
     }
+
+    /// Log when a track's estimates start being refused, or for another reason.
+    fn note_refusal(&mut self, track: u64, r: Refusal) {
+        if self.refusing != Some((track, r)) {
+            tracing::warn!(
+                "integrity: refusing estimates of track {track} ({}); refused so far: {}",
+                refusal_text(r),
+                self.gate.counts().summary()
+            );
+            self.refusing = Some((track, r));
+        }
+    }
+
+    fn note_accepted(&mut self, track: u64) {
+        if self.refusing.take().is_some() || self.gate.trusted_track() != Some(track) {
+            tracing::info!("integrity: estimates of track {track} accepted");
+        }
+    }
+}
+
+/// What a refusal means, for the log.
+fn refusal_text(r: Refusal) -> &'static str {
+    match r {
+        Refusal::Volume => "far outside the trained volume",
+        Refusal::Size => "the blob's size does not fit the range",
+        Refusal::Height => "its height disagrees with the vehicle's",
+        Refusal::Motion => "a jump the vehicle cannot fly",
+        Refusal::Prior => "not where the drone can be",
+        Refusal::Proving => "a new track, proving itself",
+        Refusal::NoReference => "nothing known about where the drone is",
+    }
+}
+
+/// The vehicle's attitude carried to `t_us`, when its ATTITUDE stream is fresh.
+fn attitude_at(view: &VehicleView, t_us: i64) -> Option<Attitude> {
+    view.attitude
+        .filter(|a| (a.t_us as i64 - t_us).abs() <= ATTITUDE_MAX_AGE_US)
+        .map(|a| {
+            let (roll, pitch, yaw) = a.at(t_us);
+            Attitude { roll, pitch, yaw }
+        })
 }
 
 fn to_array(v: Vector3<f64>) -> [f64; 3] {

@@ -9,8 +9,8 @@ use nalgebra::{Matrix3, Vector3};
 use crate::geo::autopilot::{EkfFrame, NedConvention, SiteToEkf};
 use crate::geo::GeoOrigin;
 use crate::link::GeoPoint;
-use crate::regress::{Model, Observation};
-use crate::smooth::{Smoother, SmootherSettings};
+use crate::regress::{Estimate, Model, Observation};
+use crate::smooth::{Smoothed, Smoother, SmootherSettings};
 
 /// One estimate.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -80,7 +80,50 @@ impl Estimator {
         self.to_ekf.as_ref().map(|(_, c)| c)
     }
 
-    /// Process the blob `obs` of track `track` captured at `t_us`; `ekf_origin` is the
+    /// The model it estimates with.
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    /// The model's site origin, if it has one.
+    pub fn site_origin(&self) -> Option<GeoOrigin> {
+        self.site_origin
+    }
+
+    /// The regressor's estimate for `obs` (site NED, metres, and σ).
+    pub fn predict(&self, obs: &Observation) -> Estimate {
+        self.model.predict(obs)
+    }
+
+    /// Absorb an accepted estimate of track `track` captured at `t_us` into the smoother
+    /// (which restarts on a new track).
+    pub fn smooth(&mut self, t_us: i64, track: u64, est: &Estimate) -> Smoothed {
+        if self.last_track.is_some_and(|t| t != track) {
+            self.smoother.reset();
+        }
+        self.last_track = Some(track);
+        self.smoother.update(t_us, est.ned, est.sigma)
+    }
+
+    /// A site NED position and its per-axis σ in the EKF-origin NED frame of `ekf_origin`
+    /// (the covariance carried through the same Jacobian); `None` without either origin.
+    pub fn to_ekf(
+        &mut self,
+        ned: &Vector3<f64>,
+        sigma: &Vector3<f64>,
+        ekf_origin: Option<GeoPoint>,
+    ) -> Option<(Vector3<f64>, Vector3<f64>)> {
+        let c = self.conversion(ekf_origin)?;
+        let j = c.jacobian(ned);
+        let cov: Matrix3<f64> = j * Matrix3::from_diagonal(&sigma.map(|x| x * x)) * j.transpose();
+        Some((
+            c.point(ned),
+            Vector3::new(cov[(0, 0)], cov[(1, 1)], cov[(2, 2)]).map(f64::sqrt),
+        ))
+    }
+
+    /// Predict, smooth and convert in one step (what the bridge does with an accepted
+    /// estimate), for the blob `obs` of track `track` captured at `t_us`; `ekf_origin` is the
     /// autopilot's current EKF origin (GPS_GLOBAL_ORIGIN), if known.
     pub fn process(
         &mut self,
@@ -89,23 +132,10 @@ impl Estimator {
         obs: &Observation,
         ekf_origin: Option<GeoPoint>,
     ) -> BridgeEstimate {
-        if self.last_track.is_some_and(|t| t != track) {
-            self.smoother.reset();
-        }
-        self.last_track = Some(track);
-        let est = self.model.predict(obs);
-        let s = self.smoother.update(t_us, est.ned, est.sigma);
-        let conv = self.conversion(ekf_origin);
-        let raw_ekf = conv.map(|c| c.point(&est.ned));
-        let ekf = conv.map(|c| {
-            let j = c.jacobian(&s.ned);
-            let cov: Matrix3<f64> =
-                j * Matrix3::from_diagonal(&s.sigma.map(|x| x * x)) * j.transpose();
-            (
-                c.point(&s.ned),
-                Vector3::new(cov[(0, 0)], cov[(1, 1)], cov[(2, 2)]).map(f64::sqrt),
-            )
-        });
+        let est = self.predict(obs);
+        let s = self.smooth(t_us, track, &est);
+        let raw_ekf = self.to_ekf(&est.ned, &est.sigma, ekf_origin).map(|r| r.0);
+        let ekf = self.to_ekf(&s.ned, &s.sigma, ekf_origin);
         BridgeEstimate {
             t_us,
             track,

@@ -19,6 +19,7 @@ use super::vision_thread::{self, SourceFactory, VisionEvent};
 use crate::clock::SharedClock;
 use crate::config::Settings;
 use crate::error::{Error, Result};
+use crate::integrity::RefusalCounts;
 use crate::link::vision_sender::SenderCounters;
 use crate::link::{AutopilotLink, GnssState, LinkStats, Session};
 use crate::vision::SourceStats;
@@ -39,6 +40,8 @@ pub struct BridgeReport {
     pub frames: u64,
     pub tracked_frames: u64,
     pub sender: SenderCounters,
+    /// Estimates the integrity gate refused, by reason.
+    pub refusals: RefusalCounts,
     /// Sends that the link refused (down).
     pub send_failures: u64,
     /// Capture → written, over the whole run.
@@ -126,7 +129,7 @@ pub async fn run_bridge<L: AutopilotLink>(
                 let view = session.view();
                 eprintln!(
                     "{}",
-                    status_line(opts.status_interval_s, &iv, core.current_track(), view.gnss, core.sender_counters().sent, &link.stats())
+                    status_line(opts.status_interval_s, &iv, core.current_track(), view.gnss, core.sender_counters().sent, &core.refusals(), &link.stats())
                 );
                 iv = Interval::default();
             }
@@ -141,6 +144,7 @@ pub async fn run_bridge<L: AutopilotLink>(
         .join()
         .map_err(|_| Error::Runtime("the camera thread panicked".into()))?;
     report.sender = core.sender_counters();
+    report.refusals = core.refusals();
     report.latency = LatencyMs::from_us(&latency_all);
     report.processing = LatencyMs::from_us(&process_all);
     report.link = Some(link.stats());

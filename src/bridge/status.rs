@@ -2,6 +2,7 @@
 
 use serde::Serialize;
 
+use crate::integrity::RefusalCounts;
 use crate::link::{GnssState, LinkStats};
 use crate::regress::metrics::percentile;
 
@@ -48,6 +49,7 @@ pub fn status_line(
     track: Option<u64>,
     gnss: GnssState,
     total_sent: u64,
+    refused: &RefusalCounts,
     link: &LinkStats,
 ) -> String {
     let lat = LatencyMs::from_us(&iv.latency_us);
@@ -62,13 +64,15 @@ pub fn status_line(
         "latency -".to_string()
     };
     format!(
-        "{:5.1} fps ({:.1} ms/frame) | {track} ({}/{} frames) | GNSS {gnss:?} | sent {} ({} total) | link {:?} ({} garbage bytes, {} CRC errors) | {latency}",
+        "{:5.1} fps ({:.1} ms/frame) | {track} ({}/{} frames) | GNSS {gnss:?} | sent {} ({} total) | refused {} ({}) | link {:?} ({} garbage bytes, {} CRC errors) | {latency}",
         iv.frames as f64 / interval_s.max(1e-9),
         proc_ms.p50,
         iv.tracked,
         iv.frames,
         iv.sent,
         total_sent,
+        refused.total(),
+        refused.summary(),
         link.state,
         link.garbage_bytes,
         link.crc_errors,

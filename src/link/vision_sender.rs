@@ -11,8 +11,14 @@
 //!   axis. Zeros or NaN make autopilots ignore or over-trust the estimate, so σ is floored at
 //!   `min_sigma_m`; a ground camera measures no attitude, so the attitude variances are large
 //!   and the angles are the vehicle's own from its latest ATTITUDE.
-//! - `reset_counter` tells the EKF the position jumped: bumped when the track changes (a new
-//!   track id) and when the vehicle view's `reset_epoch` changes (reboot, new origin).
+//! - `reset_counter` tells the EKF the frame of reference changed: bumped only when the
+//!   vehicle view's `reset_epoch` changes (reboot, new EKF origin), never on re-acquiring the
+//!   drone. EKF3 resets its position to a sample whose counter changed, skipping its
+//!   innovation gate (AP_NavEKF3_PosVelFusion.cpp, `SelectVelPosFusion` → `ResetPositionNE`;
+//!   the change is detected in AP_VisualOdom_Backend.cpp, `get_reset_timestamp_ms`), and PX4
+//!   EKF2 resets to it too (ev_control.cpp): a bump on a wrong re-acquisition would move the
+//!   vehicle's estimate to it in one step. The integrity gate decides whether a new track is
+//!   the drone; the counter only says the coordinates changed meaning.
 //! - A stale position (older than `max_track_age_ms`) is never sent, and a capture time is
 //!   never sent twice.
 
@@ -30,7 +36,8 @@ pub struct PositionSample {
     pub ned_m: [f64; 3],
     /// Per-axis 1-σ uncertainty of `ned_m`, metres.
     pub sigma_m: [f64; 3],
-    /// Identity of the track it belongs to; a change means a re-acquisition.
+    /// Identity of the track it belongs to (reports; a change of track is not a change of
+    /// the frame of reference).
     pub track_id: u64,
 }
 
@@ -94,7 +101,6 @@ pub struct VisionSender {
     /// Theoretical arrival time of the rate limiter (GCRA), µs.
     tat_us: Option<u64>,
     reset_counter: u8,
-    last_track: Option<u64>,
     last_epoch: Option<u32>,
     counters: SenderCounters,
 }
@@ -108,7 +114,6 @@ impl VisionSender {
             last_usec: 0,
             tat_us: None,
             reset_counter: 0,
-            last_track: None,
             last_epoch: None,
             counters: SenderCounters::default(),
         }
@@ -144,13 +149,9 @@ impl VisionSender {
             }
             return Decision::Skip(r);
         }
-        if self.last_track.is_some_and(|t| t != s.track_id) {
-            self.bump_reset_counter();
-        }
         if self.last_epoch.is_some_and(|e| e != view.reset_epoch) {
             self.bump_reset_counter();
         }
-        self.last_track = Some(s.track_id);
         self.last_epoch = Some(view.reset_epoch);
         self.last_capture_us = Some(s.capture_t_us);
         let usec = s.capture_t_us.min(now_us).max(self.last_usec + 1);
@@ -398,35 +399,34 @@ mod tests {
     }
 
     #[test]
-    fn reset_counter_follows_track_and_epoch_changes() {
+    fn reset_counter_changes_with_the_frame_of_reference_not_the_track() {
         let mut s = VisionSender::new(SenderSettings::default());
         let mut v = degraded();
         assert_eq!(
             send(&mut s, 100 * MS, &sample(100 * MS), &v).reset_counter,
             0
         );
-        assert_eq!(
-            send(&mut s, 200 * MS, &sample(200 * MS), &v).reset_counter,
-            0
-        );
+        // Another track (a re-acquisition) is the same frame of reference: EKF3 would reset
+        // its position to this sample without its innovation gate if the counter moved.
         let other = PositionSample {
             track_id: 2,
             ..sample(300 * MS)
         };
-        assert_eq!(send(&mut s, 300 * MS, &other, &v).reset_counter, 1);
+        assert_eq!(send(&mut s, 300 * MS, &other, &v).reset_counter, 0);
+        // A reboot or new EKF origin is another frame: the counter moves once.
         v.reset_epoch = 5;
         let p = PositionSample {
             track_id: 2,
             ..sample(400 * MS)
         };
-        assert_eq!(send(&mut s, 400 * MS, &p, &v).reset_counter, 2);
+        assert_eq!(send(&mut s, 400 * MS, &p, &v).reset_counter, 1);
         let p = PositionSample {
-            track_id: 2,
+            track_id: 3,
             ..sample(500 * MS)
         };
-        assert_eq!(send(&mut s, 500 * MS, &p, &v).reset_counter, 2);
+        assert_eq!(send(&mut s, 500 * MS, &p, &v).reset_counter, 1);
         s.bump_reset_counter();
-        assert_eq!(s.reset_counter(), 3);
+        assert_eq!(s.reset_counter(), 2);
     }
 
     #[test]

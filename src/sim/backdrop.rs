@@ -59,6 +59,20 @@ impl Default for BackdropSpec {
     }
 }
 
+/// One tree placed by hand (beside the drone's path, say).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TreePlacement {
+    /// Azimuth from the camera, radians from north (towards east).
+    pub az_rad: f64,
+    /// Horizontal distance from the camera, metres.
+    pub dist_m: f64,
+    /// Height, metres.
+    pub height_m: f64,
+    /// Sway of the crown top, pixels (amplitude), and its frequency, Hz.
+    pub sway_px: f64,
+    pub sway_hz: f64,
+}
+
 /// A tree (or post) as a sprite: grey level and coverage over its bounding box.
 #[derive(Debug, Clone)]
 struct Sprite {
@@ -150,6 +164,26 @@ impl Backdrop {
             posts,
             horizon_v,
             tree_top_v,
+        }
+    }
+
+    /// Add the tree `t` (textured like the tree line of `spec`).
+    pub fn add_tree(
+        &mut self,
+        cam: &PinholeCamera,
+        spec: &BackdropSpec,
+        t: &TreePlacement,
+        rng: &mut impl Rng,
+    ) {
+        let spec = BackdropSpec {
+            sway_px: (t.sway_px, t.sway_px),
+            sway_hz: (t.sway_hz, t.sway_hz),
+            ..spec.clone()
+        };
+        let seed: u32 = rng.gen();
+        if let Some(s) = tree_sprite(cam, t.az_rad, t.dist_m, t.height_m, rng, seed, &spec) {
+            self.tree_top_v = self.tree_top_v.min(s.y0 as f64);
+            self.trees.push(s);
         }
     }
 

@@ -33,6 +33,10 @@ pub struct SensorSpec {
     pub jpeg_quality: Option<i32>,
     /// Supersampling of silhouette boundary pixels (per axis).
     pub supersampling: usize,
+    /// Auto-exposure steps: (time s, factor): from that time on the gain is multiplied by
+    /// the factor (a camera re-exposing when the sun comes out).
+    #[serde(default)]
+    pub exposure_steps: Vec<(f64, f64)>,
 }
 
 impl Default for SensorSpec {
@@ -43,6 +47,7 @@ impl Default for SensorSpec {
             drift_period_s: (29.0, 7.3),
             jpeg_quality: None,
             supersampling: 5,
+            exposure_steps: Vec::new(),
         }
     }
 }
@@ -89,7 +94,8 @@ pub struct RenderTruth {
     /// Exposure gain applied (1 = nominal).
     pub gain: f64,
     pub drone: Option<DroneTruth>,
-    pub bird: Option<BirdTruth>,
+    /// Every bird or insect in the frame.
+    pub birds: Vec<BirdTruth>,
 }
 
 const NOISE_TABLE: usize = 1 << 20;
@@ -155,16 +161,26 @@ impl Renderer {
         let tau = std::f64::consts::TAU;
         let (a1, a2) = self.sensor.drift;
         let (p1, p2) = self.sensor.drift_period_s;
-        1.0 + a1 * (tau * t_s / p1.max(1e-3) + self.drift_phase.0).sin()
-            + a2 * (tau * t_s / p2.max(1e-3) + self.drift_phase.1).sin()
+        let steps: f64 = self
+            .sensor
+            .exposure_steps
+            .iter()
+            .filter(|(at, _)| *at <= t_s)
+            .map(|(_, f)| f)
+            .product();
+        steps
+            * (1.0
+                + a1 * (tau * t_s / p1.max(1e-3) + self.drift_phase.0).sin()
+                + a2 * (tau * t_s / p2.max(1e-3) + self.drift_phase.1).sin())
     }
 
-    /// Render time `t_s` into `out` (row-major grey, width×height bytes).
+    /// Render time `t_s` into `out` (row-major grey, width×height bytes), with the birds and
+    /// insects `birds` in the frame.
     pub fn render(
         &mut self,
         t_s: f64,
         drone: Option<&DronePose>,
-        bird: Option<&BirdState>,
+        birds: &[BirdState],
         out: &mut [u8],
     ) -> RenderTruth {
         let (w, h) = (self.camera.width, self.camera.height);
@@ -176,16 +192,28 @@ impl Renderer {
             let depth = (p.position - self.camera.centre).norm();
             Some((rasterize(&shapes, w, h, ss), *p, depth, self.model.radiance))
         });
-        let bird_cov = bird.map(|b| (rasterize(&b.silhouette(), w, h, ss), b.depth_m, 60.0f32));
-        let bird_in_front = match (&drone_cov, &bird_cov) {
-            (Some(d), Some(b)) => b.1 < d.2,
-            _ => false,
-        };
-        let paint = |rad: &mut [f32], cov: &Coverage, value: f32| {
+        // Each distractor as layers of (coverage, opacity), and whether it is in front.
+        let drone_depth = drone_cov.as_ref().map(|d| d.2);
+        let bird_cov: Vec<(Vec<(Coverage, f32)>, bool, f32)> = birds
+            .iter()
+            .map(|b| {
+                let layers = b
+                    .layers()
+                    .into_iter()
+                    .map(|(shapes, a)| (rasterize(&shapes, w, h, ss), a))
+                    .collect();
+                (
+                    layers,
+                    drone_depth.is_some_and(|d| b.depth_m < d),
+                    b.radiance,
+                )
+            })
+            .collect();
+        let paint = |rad: &mut [f32], cov: &Coverage, value: f32, opacity: f32| {
             for r in 0..cov.h {
                 let row = (cov.y0 as usize + r) * w as usize + cov.x0 as usize;
                 for c in 0..cov.w {
-                    let a = cov.alpha[r * cov.w + c];
+                    let a = cov.alpha[r * cov.w + c] * opacity;
                     if a > 0.0 {
                         let o = &mut rad[row + c];
                         *o = *o * (1.0 - a) + value * a;
@@ -193,14 +221,19 @@ impl Renderer {
                 }
             }
         };
-        if let (Some(b), false) = (&bird_cov, bird_in_front) {
-            paint(&mut self.radiance, &b.0, b.2);
-        }
-        if let Some(d) = &drone_cov {
-            paint(&mut self.radiance, &d.0, d.3);
-        }
-        if let (Some(b), true) = (&bird_cov, bird_in_front) {
-            paint(&mut self.radiance, &b.0, b.2);
+        for front in [false, true] {
+            if front {
+                if let Some(d) = &drone_cov {
+                    paint(&mut self.radiance, &d.0, d.3, 1.0);
+                }
+            }
+            for (layers, in_front, value) in &bird_cov {
+                if *in_front == front {
+                    for (cov, a) in layers {
+                        paint(&mut self.radiance, cov, *value, *a);
+                    }
+                }
+            }
         }
         self.backdrop.compose_foreground(&mut self.radiance);
 
@@ -227,9 +260,11 @@ impl Renderer {
                     if *a > 0.0 {
                         let (x, y) = (vis.x0 + c as i32, vis.y0 + r as i32);
                         let mut keep = 1.0 - self.backdrop.foreground_alpha(x, y);
-                        if bird_in_front {
-                            if let Some(b) = &bird_cov {
-                                keep *= 1.0 - b.0.at(x, y);
+                        for (layers, in_front, _) in &bird_cov {
+                            if *in_front {
+                                for (cov, op) in layers {
+                                    keep *= 1.0 - cov.at(x, y) * op;
+                                }
                             }
                         }
                         *a *= keep;
@@ -248,18 +283,22 @@ impl Renderer {
                 distance_m: depth,
             }
         });
-        let bird_truth = bird_cov.map(|(cov, _, _)| {
-            let (u, v) = cov.centroid().unwrap_or((f64::NAN, f64::NAN));
-            BirdTruth {
-                u,
-                v,
-                area: cov.area(),
-            }
-        });
+        let birds = bird_cov
+            .iter()
+            .filter_map(|(layers, _, _)| {
+                let (cov, _) = layers.last()?;
+                let (u, v) = cov.centroid()?;
+                Some(BirdTruth {
+                    u,
+                    v,
+                    area: cov.area(),
+                })
+            })
+            .collect();
         RenderTruth {
             gain: gain as f64,
             drone: drone_truth,
-            bird: bird_truth,
+            birds,
         }
     }
 }

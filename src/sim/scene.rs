@@ -186,6 +186,9 @@ impl TestFlight {
                     150.0
                 },
                 radiance: 60.0,
+                zigzag_px: 0.0,
+                zigzag_hz: 0.8,
+                blur_px: 0.0,
             }
         });
         TestFlight {
@@ -226,7 +229,8 @@ impl TestFlight {
             .bird
             .as_ref()
             .and_then(|b| b.state(t, self.spec.width, self.spec.height));
-        renderer.render(t, Some(&pose), bird.as_ref(), out)
+        let birds: Vec<_> = bird.into_iter().collect();
+        renderer.render(t, Some(&pose), &birds, out)
     }
 }
 

@@ -99,11 +99,12 @@ impl VisionScore {
                 && det.v <= (y + h) as f64 + 2.0;
             if !inside {
                 s.off_drone += 1;
-                if let Some(b) = &t.bird {
-                    let to_bird = (det.u - b.u).hypot(det.v - b.v);
-                    if to_bird < (det.u - d.u).hypot(det.v - d.v) {
-                        s.on_bird += 1;
-                    }
+                let to_drone = (det.u - d.u).hypot(det.v - d.v);
+                if t.birds
+                    .iter()
+                    .any(|b| (det.u - b.u).hypot(det.v - b.v) < to_drone)
+                {
+                    s.on_bird += 1;
                 }
                 continue;
             }

@@ -76,7 +76,7 @@ pub fn write_truth_csv(path: &Path, fps: f64, truths: &[RenderTruth]) -> Result<
             }
             None => row += ",0,,,,,,,,,,,,,",
         }
-        match &t.bird {
+        match t.birds.first() {
             Some(b) => row += &format!(",{:.3},{:.3},{:.2}", b.u, b.v, b.area),
             None => row += ",,,",
         }

@@ -48,6 +48,7 @@
 
 pub mod autopilot;
 pub mod autopilot_config;
+pub mod distractors;
 pub mod flight;
 pub mod gnss;
 pub mod log_camera;

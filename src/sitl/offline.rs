@@ -212,6 +212,7 @@ pub fn fly_offline<V: SimVehicle>(
         w.flush()?;
     }
     report.sender = core.sender_counters();
+    report.refusals = core.refusals();
     report.latency = LatencyMs::from_us(&latency);
     report.processing = LatencyMs::from_us(&processing);
     report.source = source.stats();

@@ -43,6 +43,31 @@ pub struct RunScore {
     pub outage_frames: u64,
     /// Estimates received in total.
     pub received: u64,
+    /// The integrity figures: estimates off the truth by more than what their σ allows.
+    pub integrity: IntegrityScore,
+}
+
+/// How far off the worst estimates were, and whether their σ said so.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct IntegrityScore {
+    /// Largest 3D error of a received estimate, metres.
+    pub max_error_m: f64,
+    /// Estimates with an axis off by more than max(5 m, 4σ of that axis): positions that are
+    /// not the drone's, as the autopilot would take them.
+    pub violations: u64,
+    /// Share of per-axis errors inside ±1.96σ (n, e, d): 95 % when σ means what it says.
+    pub sigma_coverage: [f64; 3],
+}
+
+/// Floor of the integrity bound, metres: an estimate this close to the truth is the drone's,
+/// whatever its σ.
+pub const VIOLATION_FLOOR_M: f64 = 5.0;
+/// σ multiple of the integrity bound.
+pub const VIOLATION_SIGMAS: f64 = 4.0;
+
+/// Whether an estimate with error `e` and per-axis σ `sigma` (metres) is not the drone's.
+pub fn is_violation(e: &Vector3<f64>, sigma: &[f64; 3]) -> bool {
+    (0..3).any(|k| e[k].abs() > VIOLATION_FLOOR_M.max(VIOLATION_SIGMAS * sigma[k]))
 }
 
 /// What to score.
@@ -75,6 +100,8 @@ pub fn score(
     let mut tru = Vec::new();
     let mut latency = Vec::new();
     let (mut good, mut tail) = (0u64, 0u64);
+    let mut integrity = IntegrityScore::default();
+    let mut inside = [0u64; 3];
     for v in input.vision {
         let rx_s = v.t_us as f64 * 1e-6;
         latency.push((rx_s - capture_s(v)) * 1e3);
@@ -90,6 +117,13 @@ pub fn score(
             }
         }
         if let Some(t) = v.origin.and_then(|o| truth(capture_s(v), o)) {
+            let e = v.position_ned_m - t;
+            let sigma = v.sigma_m();
+            integrity.max_error_m = integrity.max_error_m.max(e.norm());
+            integrity.violations += is_violation(&e, &sigma) as u64;
+            for k in 0..3 {
+                inside[k] += (e[k].abs() <= 1.96 * sigma[k]) as u64;
+            }
             est.push(v.position_ned_m);
             tru.push(t);
         }
@@ -137,6 +171,10 @@ pub fn score(
         },
         outage_frames: outage_frames.len() as u64,
         received: input.vision.len() as u64,
+        integrity: IntegrityScore {
+            sigma_coverage: inside.map(|n| n as f64 / est.len().max(1) as f64),
+            ..integrity
+        },
     }
 }
 

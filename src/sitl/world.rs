@@ -11,6 +11,7 @@ use opencv::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use super::distractors::DistractorSpec;
 use super::scenario::Scenario;
 use super::trajectory::{Phase, Trajectory};
 use crate::camera::PinholeCamera;
@@ -33,7 +34,8 @@ pub struct World {
     model: QuadModel,
     sensor: SensorSpec,
     backdrop: Backdrop,
-    bird: Option<BirdPass>,
+    /// Birds and insects.
+    birds: Vec<BirdPass>,
 }
 
 fn table<T: serde::de::DeserializeOwned>(
@@ -71,6 +73,17 @@ impl World {
         };
         let mut rng = ChaCha8Rng::seed_from_u64(scenario.seed ^ 0x005e_ed0f_b4c6);
         let backdrop = Backdrop::generate(&camera, &bspec, &mut rng);
+        let distractors: Option<DistractorSpec> = match scenario.renderer.get("distractors") {
+            Some(toml::Value::Table(t)) => Some(table(scenario, "renderer.distractors", t)?),
+            Some(_) => {
+                return Err(Error::Config {
+                    path: format!("<scenario {}>", scenario.name),
+                    key: "renderer.distractors".into(),
+                    msg: "expected a table".into(),
+                })
+            }
+            None => None,
+        };
         let wants_bird = scenario
             .renderer
             .get("bird")
@@ -83,10 +96,25 @@ impl World {
             model,
             sensor,
             backdrop,
-            bird: None,
+            birds: Vec::new(),
         };
         if wants_bird {
-            world.bird = world.bird_pass(&mut rng);
+            world.birds.extend(world.bird_pass(&mut rng));
+        }
+        if let Some(spec) = distractors {
+            // A stream of its own, so adding distractors leaves the rest of the scene as it was.
+            let mut rng = ChaCha8Rng::seed_from_u64(scenario.seed ^ 0xd157_7ac7_0a5e);
+            let windows = world
+                .scenario
+                .phase_windows(&world.trajectory, Phase::Approach);
+            let seen = |t: f64| world.seen(t);
+            let planned = spec.plan(&world.trajectory, &windows, &world.camera, &seen, &mut rng);
+            world.birds.extend(planned.birds);
+            for tree in &planned.trees {
+                world
+                    .backdrop
+                    .add_tree(&world.camera, &bspec, tree, &mut rng);
+            }
         }
         Ok(world)
     }
@@ -121,6 +149,28 @@ impl World {
             flap_hz: rng.gen_range(4.0..7.0),
             depth_m: 150.0,
             radiance: 60.0,
+            zigzag_px: 0.0,
+            zigzag_hz: 0.8,
+            blur_px: 0.0,
+        })
+    }
+
+    /// The birds and insects of the scene.
+    pub fn birds(&self) -> &[BirdPass] {
+        &self.birds
+    }
+
+    /// Where the drone is seen at `t_s`: image position (px), distance (m) and span (px);
+    /// `None` when it is behind the camera or outside the image.
+    pub fn seen(&self, t_s: f64) -> Option<(f64, f64, f64, f64)> {
+        let p = self.camera.project(&self.pose(t_s).position)?;
+        self.camera.in_image(p.u, p.v).then(|| {
+            (
+                p.u,
+                p.v,
+                p.depth,
+                self.camera.fx() * self.model.span_m() / p.depth,
+            )
         })
     }
 
@@ -154,11 +204,12 @@ impl World {
     /// Render the scene at `t_s` into `out` (width×height grey bytes).
     pub fn render(&self, renderer: &mut Renderer, t_s: f64, out: &mut [u8]) -> RenderTruth {
         let pose = self.pose(t_s);
-        let bird = self
-            .bird
-            .as_ref()
-            .and_then(|b| b.state(t_s, self.camera.width, self.camera.height));
-        renderer.render(t_s, Some(&pose), bird.as_ref(), out)
+        let birds: Vec<_> = self
+            .birds
+            .iter()
+            .filter_map(|b| b.state(t_s, self.camera.width, self.camera.height))
+            .collect();
+        renderer.render(t_s, Some(&pose), &birds, out)
     }
 }
 

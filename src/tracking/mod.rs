@@ -3,8 +3,12 @@
 //! Pure: blobs with timestamps in, the primary track's observation out.
 
 pub mod kalman;
+pub mod prior;
 pub mod settings;
+pub mod track;
 pub mod tracker;
 
+pub use prior::ImagePrior;
 pub use settings::TrackingSettings;
-pub use tracker::{Track, TrackObservation, Tracker, TrackerStats};
+pub use track::Track;
+pub use tracker::{TrackObservation, Tracker, TrackerStats};

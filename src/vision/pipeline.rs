@@ -8,7 +8,7 @@ use super::detect::Detector;
 use super::frame::Frame;
 use super::settings::VisionSettings;
 use crate::error::Result;
-use crate::tracking::{TrackObservation, Tracker, TrackerStats, TrackingSettings};
+use crate::tracking::{ImagePrior, TrackObservation, Tracker, TrackerStats, TrackingSettings};
 
 /// The vision front end for one stream of frames.
 pub struct VisionPipeline {
@@ -31,6 +31,16 @@ impl VisionPipeline {
 
     /// Detect and track in `frame`; the primary track's measurement when it has one.
     pub fn process(&mut self, frame: &Frame) -> Result<Option<TrackObservation>> {
+        self.process_with(frame, None)
+    }
+
+    /// Detect and track in `frame`, knowing where the drone should be (`prior`, from the
+    /// bridge); the primary track's measurement when it has one.
+    pub fn process_with(
+        &mut self,
+        frame: &Frame,
+        prior: Option<&ImagePrior>,
+    ) -> Result<Option<TrackObservation>> {
         let det = match self.detector.as_mut() {
             Some(d) => d,
             None => {
@@ -38,9 +48,11 @@ impl VisionPipeline {
                     .insert(Detector::new(&self.vision, frame.width(), frame.height())?)
             }
         };
-        let protect = self.tracker.protect_regions();
+        let protect = self.tracker.protect_regions(prior);
         self.blobs = det.detect(frame, &protect)?;
-        Ok(self.tracker.update(frame.t_us, frame.index, &self.blobs))
+        Ok(self
+            .tracker
+            .update_with(frame.t_us, frame.index, &self.blobs, prior))
     }
 
     /// Blobs of the last frame.

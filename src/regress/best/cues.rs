@@ -454,6 +454,32 @@ pub(super) fn cue_estimates(
     (est, sd, present)
 }
 
+/// What cue `kind` of `set` expects to measure on ray `r` for a drone at ln range `ln_d`:
+/// ln of the measurement and its σ (the cue's own noise model); `None` if the set has no
+/// such cue.
+pub(super) fn expected_ln_measure(
+    set: &CueSet,
+    r: &Ray,
+    kind: CueKind,
+    ln_d: f64,
+) -> Option<(f64, f64)> {
+    let cue = set.cues.iter().find(|c| c.kind == kind)?;
+    let k = kind.slot();
+    let table = match (&cue.view_table, &r.body) {
+        (Some(t), Some(b)) => t.correction(b),
+        _ => 0.0,
+    };
+    let unbiased = r.base[k].ln() + dot(&cue.beta, &r.phi) + table - kind.exponent() * ln_d;
+    // The segmentation bias depends on the measurement itself: one fixed-point step from
+    // the unbiased size is exact to well below the noise.
+    let ln_m = unbiased + cue.size_bias * kind.inverse_size(unbiased.exp());
+    let m = ln_m.exp();
+    Some((
+        ln_m,
+        (cue.noise[0] + cue.noise[1] / (m * m)).max(0.0).sqrt(),
+    ))
+}
+
 /// Ridge-regularised least squares y ≈ X β for small dense problems.
 pub(super) fn least_squares<const P: usize>(rows: &[[f64; P]], y: &[f64], ridge: f64) -> [f64; P] {
     let mut a = nalgebra::SMatrix::<f64, P, P>::zeros();

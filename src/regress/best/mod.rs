@@ -25,7 +25,7 @@ mod view_table;
 
 pub use cues::{CueKind, CueSet, RangeCue, PHI};
 
-use cues::{cue_estimates, fit_cue_set, fuse, ray, Ray, FOLDS};
+use cues::{cue_estimates, expected_ln_measure, fit_cue_set, fuse, ray, Ray, FOLDS};
 
 use super::gbdt::{Binned, Gbdt, GbdtParams, Growth};
 use super::geometric::{calibrate, CameraFit};
@@ -436,6 +436,35 @@ impl BestModel {
             per_cue: [0, 1, 2].map(|k| present[k].then_some((est[k], sd[k]))),
             fused: (t, var.max(0.0).sqrt()),
         }
+    }
+
+    /// The training flight volume (site NED box: lowest and highest north, east, down,
+    /// metres), when the model has its prior.
+    pub fn training_volume(&self) -> Option<([f64; 3], [f64; 3])> {
+        self.prior.as_ref().map(|p| (p.lo, p.hi))
+    }
+
+    /// The drone's expected silhouette area at site NED `p` seen with attitude `att` (the
+    /// area cue read backwards): ln px² and its σ; `None` behind the camera or without an
+    /// area cue.
+    pub fn expected_ln_area(
+        &self,
+        p: &Vector3<f64>,
+        att: Option<&super::Attitude>,
+    ) -> Option<(f64, f64)> {
+        let proj = self.camera.project(p)?;
+        let kinv = self.camera.k.try_inverse()?;
+        let r = ray(&self.camera, &kinv, proj.u, proj.v, att);
+        let o = Observation {
+            u: proj.u,
+            v: proj.v,
+            area: 1.0,
+            w: None,
+            h: None,
+            att: att.copied(),
+        };
+        let d = (p - self.camera.centre).norm();
+        expected_ln_measure(self.cue_set(&o), &r, CueKind::Area, d.max(1e-6).ln())
     }
 
     /// Range along `dir` given the fused ln-range `t_hat` ± `sd_t`: posterior median under

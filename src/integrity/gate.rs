@@ -1,0 +1,350 @@
+//! The integrity gate: may this estimate go to the EKF? Pure; time comes with the inputs.
+//!
+//! Every estimate of the regressor passes here before the smoother and the sender. The gate
+//! asks questions that do not depend on the scene:
+//!
+//! - **Volume**: is it inside the volume the model was trained on? Beyond it σ grows; far
+//!   beyond it the estimate is refused.
+//! - **Size**: does the blob's size fit the range the estimate puts it at? The regressor's
+//!   prior on the training volume pulls a far, small blob (a bird behind the drone) onto the
+//!   volume's wall; its size then says it is farther than the estimate.
+//! - **Height**: does its height agree with the vehicle's own (barometric, valid without
+//!   GNSS)?
+//! - **Motion**: for the trusted track, can the vehicle have flown there from where the
+//!   track was? For any other track, or after a gap: is it where the drone can be (the
+//!   trusted track carried forward, the last good GNSS position, the vehicle's own estimate)?
+//!   A new track must agree `prove_frames` times in a row before anything is sent, and then
+//!   its σ starts inflated.
+//!
+//! A refused estimate sends nothing and does not move the reference: a bird that took the
+//! primary track is measured against where the drone was going, not against itself.
+
+use nalgebra::Vector3;
+use serde::Serialize;
+
+use super::reference::{tightest, Kinematics, Prediction, Reference, ReferenceKind};
+use super::settings::IntegritySettings;
+
+/// Why an estimate was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Refusal {
+    /// Outside the trained volume by more than `volume_margin_m`.
+    Volume,
+    /// The blob's size puts it at another range than the estimate.
+    Size,
+    /// Its height disagrees with the vehicle's own.
+    Height,
+    /// The trusted track jumped further than the vehicle can fly.
+    Motion,
+    /// A new track (or one back from a gap) is not where the drone can be.
+    Prior,
+    /// A new track agrees, but not yet `prove_frames` times.
+    Proving,
+    /// Nothing known about where the drone is: no trusted track, no GNSS position, no
+    /// vehicle estimate.
+    NoReference,
+}
+
+impl Refusal {
+    /// Every reason, in the order the status line lists them.
+    pub const ALL: [Refusal; 7] = [
+        Refusal::Volume,
+        Refusal::Size,
+        Refusal::Height,
+        Refusal::Motion,
+        Refusal::Prior,
+        Refusal::Proving,
+        Refusal::NoReference,
+    ];
+
+    /// Short name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Refusal::Volume => "volume",
+            Refusal::Size => "size",
+            Refusal::Height => "height",
+            Refusal::Motion => "motion",
+            Refusal::Prior => "prior",
+            Refusal::Proving => "proving",
+            Refusal::NoReference => "no-reference",
+        }
+    }
+}
+
+/// Refusals so far, by reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct RefusalCounts {
+    pub volume: u64,
+    pub size: u64,
+    pub height: u64,
+    pub motion: u64,
+    pub prior: u64,
+    pub proving: u64,
+    pub no_reference: u64,
+}
+
+impl RefusalCounts {
+    /// The count of `r`.
+    pub fn get(&self, r: Refusal) -> u64 {
+        match r {
+            Refusal::Volume => self.volume,
+            Refusal::Size => self.size,
+            Refusal::Height => self.height,
+            Refusal::Motion => self.motion,
+            Refusal::Prior => self.prior,
+            Refusal::Proving => self.proving,
+            Refusal::NoReference => self.no_reference,
+        }
+    }
+
+    fn add(&mut self, r: Refusal) {
+        let c = match r {
+            Refusal::Volume => &mut self.volume,
+            Refusal::Size => &mut self.size,
+            Refusal::Height => &mut self.height,
+            Refusal::Motion => &mut self.motion,
+            Refusal::Prior => &mut self.prior,
+            Refusal::Proving => &mut self.proving,
+            Refusal::NoReference => &mut self.no_reference,
+        };
+        *c += 1;
+    }
+
+    /// All refusals.
+    pub fn total(&self) -> u64 {
+        Refusal::ALL.iter().map(|&r| self.get(r)).sum()
+    }
+
+    /// "motion 3, prior 12" (reasons with a count only; "none" when empty).
+    pub fn summary(&self) -> String {
+        let parts: Vec<String> = Refusal::ALL
+            .iter()
+            .filter(|&&r| self.get(r) > 0)
+            .map(|&r| format!("{} {}", r.name(), self.get(r)))
+            .collect();
+        if parts.is_empty() {
+            "none".into()
+        } else {
+            parts.join(", ")
+        }
+    }
+}
+
+/// The vehicle's own height, site NED down (m), and when it was reported (µs).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HeightFix {
+    pub t_us: i64,
+    pub down_m: f64,
+}
+
+/// What the gate knows besides the estimate.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct GateContext {
+    pub height: Option<HeightFix>,
+    /// The vehicle's last position while GNSS was good.
+    pub gnss: Option<Reference>,
+    /// The vehicle's own current estimate.
+    pub vehicle: Option<Reference>,
+}
+
+/// One estimate to judge.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GateInput {
+    /// Capture time, µs.
+    pub t_us: i64,
+    pub track: u64,
+    /// The regressor's estimate, site NED (m), and its σ.
+    pub position: Vector3<f64>,
+    pub sigma_m: Vector3<f64>,
+    /// ln range from the blob's size alone and its σ, and ln of the estimate's range.
+    pub size: Option<SizeFit>,
+    /// Distance outside the trained volume, metres (0 inside).
+    pub outside_volume_m: Option<f64>,
+}
+
+/// The blob's size against the estimate's range.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SizeFit {
+    pub ln_range_size: f64,
+    pub sigma_ln: f64,
+    pub ln_range_estimate: f64,
+}
+
+/// The gate's verdict.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Verdict {
+    /// Send it, with σ multiplied by `sigma_scale` (≥ 1).
+    Accept {
+        sigma_scale: f64,
+    },
+    Refuse(Refusal),
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Trusted {
+    track: u64,
+    reference: Reference,
+    last_accepted_us: i64,
+    proven_us: i64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Probation {
+    track: u64,
+    hits: u32,
+}
+
+/// The integrity gate's state.
+#[derive(Debug, Clone)]
+pub struct IntegrityGate {
+    s: IntegritySettings,
+    kin: Kinematics,
+    trusted: Option<Trusted>,
+    probation: Option<Probation>,
+    counts: RefusalCounts,
+}
+
+impl IntegrityGate {
+    /// A gate that trusts nothing yet.
+    pub fn new(s: &IntegritySettings) -> IntegrityGate {
+        IntegrityGate {
+            kin: Kinematics {
+                max_speed_mps: s.max_speed_mps,
+                max_accel_mps2: s.max_accel_mps2,
+            },
+            s: s.clone(),
+            trusted: None,
+            probation: None,
+            counts: RefusalCounts::default(),
+        }
+    }
+
+    /// The settings it judges with.
+    pub fn settings(&self) -> &IntegritySettings {
+        &self.s
+    }
+
+    /// Refusals so far.
+    pub fn counts(&self) -> RefusalCounts {
+        self.counts
+    }
+
+    /// The track whose estimates are trusted, if any.
+    pub fn trusted_track(&self) -> Option<u64> {
+        self.trusted.map(|t| t.track)
+    }
+
+    /// Where the drone is expected at `t_us`: the tightest of the trusted track carried
+    /// forward and the references in `ctx`.
+    pub fn expected(&self, t_us: i64, ctx: &GateContext) -> Option<Prediction> {
+        let own = self.trusted.map(|t| t.reference);
+        tightest(
+            own.into_iter().chain(ctx.gnss).chain(ctx.vehicle),
+            t_us,
+            &self.kin,
+            self.s.gate_sigmas,
+        )
+    }
+
+    /// Judge `x`.
+    pub fn check(&mut self, x: &GateInput, ctx: &GateContext) -> Verdict {
+        let v = self.judge(x, ctx);
+        if let Verdict::Refuse(r) = v {
+            self.counts.add(r);
+        }
+        v
+    }
+
+    fn judge(&mut self, x: &GateInput, ctx: &GateContext) -> Verdict {
+        let g = self.s.gate_sigmas;
+        let mut scale = 1.0;
+        if let Some(out) = x.outside_volume_m {
+            if out > self.s.volume_margin_m {
+                return Verdict::Refuse(Refusal::Volume);
+            }
+            scale *= 1.0 + out / self.s.volume_margin_m;
+        }
+        if let Some(f) = x.size {
+            if (f.ln_range_size - f.ln_range_estimate).abs() > g * f.sigma_ln {
+                return Verdict::Refuse(Refusal::Size);
+            }
+        }
+        let max_age_us = (self.s.height_max_age_s * 1e6) as i64;
+        if let Some(h) = ctx.height.filter(|h| (x.t_us - h.t_us).abs() <= max_age_us) {
+            let sd = x.sigma_m.z.hypot(self.s.height_sigma_m);
+            if (x.position.z - h.down_m).abs() > g * sd {
+                return Verdict::Refuse(Refusal::Height);
+            }
+        }
+        let timeout_us = (self.s.trust_timeout_s * 1e6) as i64;
+        let continuing = self
+            .trusted
+            .filter(|t| t.track == x.track && x.t_us - t.last_accepted_us <= timeout_us);
+        if let Some(t) = continuing {
+            let p = t.reference.predict(x.t_us, &self.kin);
+            if !p.admits(&x.position, &x.sigma_m, g) {
+                return Verdict::Refuse(Refusal::Motion);
+            }
+            return Verdict::Accept {
+                sigma_scale: scale * self.acquisition_scale(t.proven_us, x.t_us),
+            };
+        }
+        // A new track, or the trusted one back from a gap: it must be where the drone can be.
+        let Some(expected) = self.expected(x.t_us, ctx) else {
+            self.probation = None;
+            return Verdict::Refuse(Refusal::NoReference);
+        };
+        if !expected.admits(&x.position, &x.sigma_m, g) {
+            self.probation = None;
+            return Verdict::Refuse(Refusal::Prior);
+        }
+        let hits = match self.probation {
+            Some(p) if p.track == x.track => p.hits + 1,
+            _ => 1,
+        };
+        self.probation = Some(Probation {
+            track: x.track,
+            hits,
+        });
+        if hits < self.s.prove_frames {
+            return Verdict::Refuse(Refusal::Proving);
+        }
+        self.probation = None;
+        self.trusted = Some(Trusted {
+            track: x.track,
+            reference: Reference {
+                t_us: x.t_us,
+                position: x.position,
+                velocity: Vector3::zeros(),
+                sigma_m: x.sigma_m,
+                velocity_sigma_mps: Vector3::repeat(self.s.max_speed_mps),
+                kind: ReferenceKind::Track(x.track),
+            },
+            last_accepted_us: x.t_us,
+            proven_us: x.t_us,
+        });
+        Verdict::Accept {
+            sigma_scale: scale * self.s.acquire_sigma_scale,
+        }
+    }
+
+    fn acquisition_scale(&self, proven_us: i64, t_us: i64) -> f64 {
+        let age = (t_us - proven_us) as f64 * 1e-6;
+        let left = if self.s.prove_s > 0.0 {
+            (1.0 - age / self.s.prove_s).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        1.0 + (self.s.acquire_sigma_scale - 1.0) * left
+    }
+
+    /// An accepted estimate of `track` was smoothed to `state`: the trusted track continues
+    /// from there.
+    pub fn commit(&mut self, track: u64, state: Reference) {
+        if let Some(t) = self.trusted.as_mut().filter(|t| t.track == track) {
+            t.reference = state;
+            t.last_accepted_us = state.t_us;
+        }
+    }
+}
