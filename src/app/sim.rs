@@ -22,6 +22,7 @@ use crate::app::plots::{write_plots, PlotData};
 use crate::app::progress::Step;
 use crate::app::run::{estimator_for, site_point};
 use crate::app::sitl_run::{fly_bridge, FlightSetup};
+use crate::bridge::core::FrameDecision;
 use crate::bridge::run::BridgeReport;
 use crate::bridge::vision_thread::SourceFactory;
 use crate::cli::SimArgs;
@@ -36,19 +37,13 @@ use crate::regress::settings::SplitKind;
 use crate::regress::RegressorKind;
 use crate::session::{SessionInfo, SessionPaths};
 use crate::sitl::autopilot::SimAutopilot;
-use crate::sitl::offline::{fly_offline, OfflineSetup};
+use crate::sitl::offline::{fly_offline, FrameRecord, OfflineSetup};
 use crate::sitl::scenario::Scenario;
 use crate::sitl::score::{score, RunScore, ScoreInput};
 use crate::sitl::trajectory::Phase;
 use crate::sitl::vehicle::{run_offline, write_tlog};
 use crate::sitl::world::{FrameTruth, Timing, World, WorldSource};
 use crate::vision::{FrameSource, VisionPipeline};
-
-/// GNSS-good time flown with the bridge before the first outage, seconds. In the field the
-/// bridge runs from take-off, long before GNSS fails: by then it has the fix, the EKF origin,
-/// the attitude stream and a settled primary track. The landing run starts this long before
-/// the outage (overlapping the end of the collection if need be) to stand for that.
-const LEAD_S: f64 = 12.0;
 
 /// Everything a sim run measured (the `--json` object; DESIGN.md §4 fields at the top).
 #[derive(Debug, Clone, Serialize)]
@@ -146,7 +141,11 @@ pub fn simulate(
     )?;
 
     // 2. Landing with the bridge, in real time.
-    let begin_s = (first_outage.0 - LEAD_S).max(0.0);
+    // In the field the bridge runs from take-off, long before GNSS fails: by then it has the
+    // fix, the EKF origin, the attitude stream and a settled primary track. The landing run
+    // starts `[run] lead_s` before the outage (overlapping the end of the collection if need
+    // be) to stand for that.
+    let begin_s = (first_outage.0 - scenario.run.lead_s).max(0.0);
     let end_s = world.trajectory.duration_s();
     let step = Step::start(&format!(
         "flying {:.0} s with the bridge (GNSS lost at {:.1} s)",
@@ -185,6 +184,13 @@ pub fn simulate(
             truth.push(vehicle.truth_in_ekf(t, o));
             t_s.push(t);
         }
+    }
+    if !landing.frame_log.is_empty() {
+        write_frames_csv(
+            &out_dir.join("frames.csv"),
+            &landing.frames,
+            &landing.frame_log,
+        )?;
     }
     write_estimates_csv(
         &out_dir.join("estimates.csv"),
@@ -300,6 +306,8 @@ struct Landing {
     start_us: u64,
     frames: Vec<FrameTruth>,
     bridge: BridgeReport,
+    /// What the bridge did with every frame (simulated time only).
+    frame_log: Vec<FrameRecord>,
 }
 
 fn fly_landing(
@@ -348,6 +356,7 @@ fn fly_landing(
         start_us: flight.start_us,
         frames,
         bridge: flight.bridge,
+        frame_log: Vec::new(),
     })
 }
 
@@ -395,7 +404,60 @@ fn fly_landing_offline(
         start_us: flight.start_us,
         frames,
         bridge: flight.bridge,
+        frame_log: flight.frames,
     })
+}
+
+/// One row per landing frame: the truth (drone visible, where; the nearest bird), what the
+/// bridge expected, what the tracker measured and what became of it.
+fn write_frames_csv(path: &Path, truth: &[FrameTruth], log: &[FrameRecord]) -> Result<()> {
+    let err = |e: csv::Error| Error::Runtime(format!("{}: {e}", path.display()));
+    let mut w = csv::Writer::from_path(path).map_err(err)?;
+    w.write_record([
+        "t",
+        "visible",
+        "true_u",
+        "true_v",
+        "bird_px",
+        "prior_u",
+        "prior_v",
+        "prior_radius",
+        "track",
+        "u",
+        "v",
+        "area",
+        "decision",
+    ])
+    .map_err(err)?;
+    let f = |x: Option<f64>| x.map_or(String::new(), |x| format!("{x:.1}"));
+    for (t, r) in truth.iter().zip(log) {
+        let bird = t
+            .drone_px
+            .zip(t.nearest_bird_px)
+            .map(|(d, b)| (d.0 - b.0).hypot(d.1 - b.1));
+        let decision = match r.decision {
+            FrameDecision::Refused(why) => format!("refused:{}", why.name()),
+            FrameDecision::Held(why) => format!("held:{why:?}"),
+            other => format!("{other:?}").to_lowercase(),
+        };
+        w.write_record([
+            format!("{:.3}", t.t_s),
+            (t.visible as u8).to_string(),
+            f(t.drone_px.map(|p| p.0)),
+            f(t.drone_px.map(|p| p.1)),
+            f(bird),
+            f(r.prior.map(|p| p.u)),
+            f(r.prior.map(|p| p.v)),
+            f(r.prior.map(|p| p.radius_px)),
+            r.obs.map_or(String::new(), |o| o.track.to_string()),
+            f(r.obs.map(|o| o.u)),
+            f(r.obs.map(|o| o.v)),
+            f(r.obs.map(|o| o.area)),
+            decision,
+        ])
+        .map_err(err)?;
+    }
+    w.flush().map_err(|e| Error::io(path, "write", e))
 }
 
 /// The bridge's monotonic µs at vehicle time 0 on simulated time (any positive constant).

@@ -20,7 +20,7 @@ use crate::integrity::{
 };
 use crate::link::apm::MavMessage;
 use crate::link::settings::GnssSettings;
-use crate::link::vision_sender::SenderCounters;
+use crate::link::vision_sender::{SenderCounters, SkipReason};
 use crate::link::{PositionSample, VehicleView, VisionSender};
 use crate::regress::{Attitude, Observation};
 use crate::tracking::{ImagePrior, TrackObservation};
@@ -59,6 +59,22 @@ pub struct Outgoing {
     pub estimate: SentEstimate,
 }
 
+/// What became of one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FrameDecision {
+    /// The tracker had no measurement of the primary track.
+    NoTrack,
+    /// The integrity gate refused the estimate.
+    Refused(Refusal),
+    /// No EKF origin yet (or the model has no site origin): nothing can be expressed in the
+    /// autopilot's frame.
+    NoOrigin,
+    /// The sender held it back (GNSS good, stale, rate cap, ...).
+    Held(SkipReason),
+    /// Sent.
+    Sent,
+}
+
 /// The per-frame state of the bridge.
 pub struct BridgeCore {
     estimator: Estimator,
@@ -72,6 +88,7 @@ pub struct BridgeCore {
     frame_period_us: i64,
     prior: Option<ImagePrior>,
     refusing: Option<(u64, Refusal)>,
+    decision: FrameDecision,
 }
 
 /// Frame period assumed before two frames have been seen, µs (25 fps).
@@ -92,7 +109,13 @@ impl BridgeCore {
             frame_period_us: DEFAULT_FRAME_PERIOD_US,
             prior: None,
             refusing: None,
+            decision: FrameDecision::NoTrack,
         }
+    }
+
+    /// What became of the last frame.
+    pub fn last_decision(&self) -> FrameDecision {
+        self.decision
     }
 
     /// Estimates refused by the integrity gate so far, by reason.
@@ -135,6 +158,7 @@ impl BridgeCore {
             Some(site) => integrity::context(view, site, self.gate.settings(), &self.gnss),
             None => GateContext::default(),
         };
+        self.decision = FrameDecision::NoTrack;
         let out = obs.and_then(|o| self.decide(now_us, o, view, &ctx));
         if obs.is_none() {
             let lost = self
@@ -180,6 +204,7 @@ impl BridgeCore {
         let sigma_scale = match self.gate.check(&input, ctx) {
             Verdict::Refuse(r) => {
                 self.note_refusal(o.track, r);
+                self.decision = FrameDecision::Refused(r);
                 return None;
             }
             Verdict::Accept { sigma_scale } => sigma_scale,
@@ -198,6 +223,7 @@ impl BridgeCore {
                 kind: ReferenceKind::Track(o.track),
             },
         );
+        self.decision = FrameDecision::NoOrigin;
         let (ned, sigma) = self.estimator.to_ekf(&sm.ned, &sm.sigma, view.origin)?;
         let raw = self
             .estimator
@@ -209,7 +235,14 @@ impl BridgeCore {
             sigma_m: to_array(sigma * sigma_scale),
             track_id: o.track,
         };
-        let message = self.sender.decide_message(now_us, &sample, view).ok()?;
+        let message = match self.sender.decide_message(now_us, &sample, view) {
+            Ok(m) => m,
+            Err(r) => {
+                self.decision = FrameDecision::Held(r);
+                return None;
+            }
+        };
+        self.decision = FrameDecision::Sent;
         Some(Outgoing {
             message,
             estimate: SentEstimate {

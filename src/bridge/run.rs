@@ -9,7 +9,7 @@
 
 use std::future::Future;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use super::core::{BridgeCore, SentEstimate};
@@ -68,8 +68,15 @@ pub async fn run_bridge<L: AutopilotLink>(
     opts: BridgeOptions,
 ) -> Result<BridgeReport> {
     let stop = Arc::new(AtomicBool::new(false));
-    let (mut rx, camera) =
-        vision_thread::spawn(settings, open_source, None, opts.max_frames, stop.clone());
+    let prior: vision_thread::SharedPrior = Arc::new(Mutex::new(None));
+    let (mut rx, camera) = vision_thread::spawn_with_prior(
+        settings,
+        open_source,
+        None,
+        opts.max_frames,
+        stop.clone(),
+        Some(prior.clone()),
+    );
     let mut core = BridgeCore::new(settings, estimator);
     let mut report = BridgeReport::default();
     let mut latency_all: Vec<u64> = Vec::new();
@@ -104,9 +111,9 @@ pub async fn run_bridge<L: AutopilotLink>(
                             iv.tracked += 1;
                         }
                         let view = session.view();
-                        let Some(out) = core.on_frame(clock.monotonic_us(), t_us, obs.as_ref(), &view) else {
-                            continue;
-                        };
+                        let decided = core.on_frame(clock.monotonic_us(), t_us, obs.as_ref(), &view);
+                        *prior.lock().expect("prior lock") = core.image_prior();
+                        let Some(out) = decided else { continue };
                         match link.send(&out.message).await {
                             Ok(w) => {
                                 let lat = w.t_us.saturating_sub(out.estimate.capture_us);

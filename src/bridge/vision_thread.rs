@@ -4,6 +4,7 @@
 //! event per frame to the async side over a bounded channel. The source is opened inside the
 //! thread (OpenCV captures need not be `Send`), from a factory the caller provides.
 
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Instant;
 
@@ -11,7 +12,7 @@ use tokio::sync::mpsc;
 
 use crate::config::Settings;
 use crate::error::Error;
-use crate::tracking::TrackObservation;
+use crate::tracking::{ImagePrior, TrackObservation};
 use crate::vision::{FrameSource, SourceInfo, SourceStats, VisionPipeline};
 
 /// What the camera side reports, one per frame plus the end.
@@ -48,6 +49,10 @@ pub type FrameTapFactory = Box<
         + Send,
 >;
 
+/// Where the drone should be in the next frame, as the bridge's async side last said (read
+/// by the camera thread once per frame).
+pub type SharedPrior = Arc<Mutex<Option<ImagePrior>>>;
+
 /// Start the camera thread. Events arrive on the returned receiver; it closes after `End`.
 /// `stop` ends the thread at the next frame when set.
 pub fn spawn(
@@ -55,7 +60,19 @@ pub fn spawn(
     open: SourceFactory,
     tap: Option<FrameTapFactory>,
     max_frames: Option<u64>,
-    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+) -> (mpsc::Receiver<VisionEvent>, JoinHandle<()>) {
+    spawn_with_prior(settings, open, tap, max_frames, stop, None)
+}
+
+/// [`spawn`], with the tracker and background told where the drone should be (`prior`).
+pub fn spawn_with_prior(
+    settings: &Settings,
+    open: SourceFactory,
+    tap: Option<FrameTapFactory>,
+    max_frames: Option<u64>,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+    prior: Option<SharedPrior>,
 ) -> (mpsc::Receiver<VisionEvent>, JoinHandle<()>) {
     // A few frames of slack: the async side takes microseconds per frame, so the queue only
     // fills if it is starved; then the camera thread waits rather than drop frames.
@@ -111,7 +128,8 @@ pub fn spawn(
                     }
                 }
                 let t0 = Instant::now();
-                let obs = match pipeline.process(&frame) {
+                let expected = prior.as_ref().and_then(|p| *p.lock().expect("prior lock"));
+                let obs = match pipeline.process_with(&frame, expected.as_ref()) {
                     Ok(o) => o,
                     Err(e) => break Some(e.to_string()),
                 };

@@ -31,6 +31,9 @@ use crate::link::settings::GnssSettings;
 use crate::link::vehicle::{Stamped, VehiclePosition, VehicleView};
 use crate::regress::{Estimate, Model, Observation, PointModel};
 
+/// Least σ of the vehicle's GNSS-aided position, metres: its EKF's own noise on top of a
+/// receiver (RTK) that reports centimetres.
+const GNSS_SIGMA_FLOOR_M: f64 = 0.1;
 /// Velocity σ of a GNSS-aided velocity estimate, m/s.
 const GNSS_VELOCITY_SIGMA_MPS: f64 = 0.5;
 /// Velocity σ of the vehicle's estimate without GNSS, m/s.
@@ -59,9 +62,9 @@ fn reference(
 
 /// What the vehicle says about where it is, in the model's site frame `site`.
 ///
-/// The last position while GNSS was good carries the receiver accuracy the GNSS checks let
-/// through (`gnss.max_h_acc_m`, `gnss.max_v_acc_m`: a fix judged good may be that far off);
-/// the vehicle's own estimate without GNSS carries `ekf_sigma_m` horizontally and the height
+/// The last position while GNSS was good carries the accuracy its receiver reported then, or
+/// where it reports none the accuracy the GNSS checks let through (`gnss.max_h_acc_m`,
+/// `gnss.max_v_acc_m`: a fix judged good may be that far off); the vehicle's own estimate without GNSS carries `ekf_sigma_m` horizontally and the height
 /// σ vertically (a barometric height stays good).
 pub fn context(
     view: &VehicleView,
@@ -75,10 +78,14 @@ pub fn context(
             down_m: site_ned(site, &p.value).z,
         }),
         gnss: view.last_good_position.map(|p| {
+            let (h, v) = view
+                .last_good_accuracy_m
+                .unwrap_or((gnss.max_h_acc_m, gnss.max_v_acc_m));
+            let (h, v) = (h.max(GNSS_SIGMA_FLOOR_M), v.max(GNSS_SIGMA_FLOOR_M));
             reference(
                 site,
                 &p,
-                Vector3::new(gnss.max_h_acc_m, gnss.max_h_acc_m, gnss.max_v_acc_m),
+                Vector3::new(h, h, v),
                 GNSS_VELOCITY_SIGMA_MPS,
                 ReferenceKind::Gnss,
             )

@@ -399,6 +399,7 @@ impl AutopilotTracker {
                 value: VehiclePosition::from_global(&g.value),
             }),
             last_good_position: None,
+            last_good_accuracy_m: None,
         }
     }
 

@@ -35,6 +35,7 @@ pub struct SessionCore {
     last_tick_us: Option<u64>,
     t_floor: u64,
     last_good_position: Option<Stamped<VehiclePosition>>,
+    last_good_accuracy_m: Option<(f64, f64)>,
 }
 
 impl SessionCore {
@@ -55,6 +56,7 @@ impl SessionCore {
             last_tick_us: None,
             t_floor: 0,
             last_good_position: None,
+            last_good_accuracy_m: None,
         }
     }
 
@@ -67,6 +69,7 @@ impl SessionCore {
     pub fn view(&self) -> VehicleView {
         let mut v = self.tracker.view(self.gnss.state());
         v.last_good_position = self.last_good_position;
+        v.last_good_accuracy_m = self.last_good_accuracy_m;
         v
     }
 
@@ -126,6 +129,12 @@ impl SessionCore {
                     self.last_good_position = Some(Stamped {
                         t_us: t,
                         value: VehiclePosition::from_global(g),
+                    });
+                    // h_acc / v_acc are MAVLink 2 extensions, 0 when the receiver does not
+                    // report them.
+                    self.last_good_accuracy_m = self.tracker.gps_raw().and_then(|r| {
+                        let (h, v) = (r.value.h_acc, r.value.v_acc);
+                        (h > 0 && v > 0).then(|| (h as f64 * 1e-3, v as f64 * 1e-3))
                     });
                 }
                 None

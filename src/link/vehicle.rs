@@ -142,6 +142,9 @@ pub struct VehicleView {
     /// Its latest position estimate received while GNSS was good and passing every check:
     /// the last position known independently of the camera.
     pub last_good_position: Option<Stamped<VehiclePosition>>,
+    /// The receiver's horizontal and vertical accuracy (GPS_RAW_INT h_acc, v_acc, metres)
+    /// when that position was taken, where it reports them.
+    pub last_good_accuracy_m: Option<(f64, f64)>,
 }
 
 impl Default for VehicleView {
@@ -156,6 +159,7 @@ impl Default for VehicleView {
             last_heartbeat_us: None,
             position: None,
             last_good_position: None,
+            last_good_accuracy_m: None,
         }
     }
 }

@@ -78,6 +78,8 @@ impl<S: FrameSource> FrameSource for LogTimed<S> {
                 t_us: due,
                 t_s: vehicle_us as f64 * 1e-6,
                 visible: true,
+                drone_px: None,
+                nearest_bird_px: None,
             });
             return Ok(Some(frame));
         }

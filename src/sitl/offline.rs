@@ -16,7 +16,7 @@ use std::time::Instant;
 use mavlink::MavHeader;
 
 use super::vehicle::{Outgoing, ReceivedVision, SimVehicle};
-use crate::bridge::core::BridgeCore;
+use crate::bridge::core::{BridgeCore, FrameDecision};
 use crate::bridge::run::BridgeReport;
 use crate::bridge::status::LatencyMs;
 use crate::bridge::Estimator;
@@ -26,6 +26,7 @@ use crate::link::apm::MavMessage;
 use crate::link::framing::{FrameEncoder, RawFrame};
 use crate::link::{GeoPoint, SessionConfig, SessionCore};
 use crate::telemetry::{FlushPolicy, TlogWriter};
+use crate::tracking::{ImagePrior, TrackObservation};
 use crate::vision::{FrameSource, VisionPipeline};
 
 /// Capture → decision, µs: what detection and tracking take on the live bridge.
@@ -51,6 +52,20 @@ pub struct OfflineFlight<V> {
     pub vision: Vec<ReceivedVision>,
     pub start_us: u64,
     pub bridge: BridgeReport,
+    /// What became of every frame.
+    pub frames: Vec<FrameRecord>,
+}
+
+/// One frame of an offline flight as the bridge handled it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameRecord {
+    /// Capture stamp, µs (the bridge's clock).
+    pub t_us: i64,
+    /// Where the bridge expected the drone (the prior the tracker was given).
+    pub prior: Option<ImagePrior>,
+    /// The primary track's measurement.
+    pub obs: Option<TrackObservation>,
+    pub decision: FrameDecision,
 }
 
 struct Wire<V> {
@@ -177,6 +192,7 @@ pub fn fly_offline<V: SimVehicle>(
     let mut core = BridgeCore::new(settings, estimator);
     let mut report = BridgeReport::default();
     let (mut latency, mut processing) = (Vec::new(), Vec::new());
+    let mut frames = Vec::new();
     loop {
         let frame = match source.next_frame() {
             Ok(Some(f)) => f,
@@ -190,13 +206,20 @@ pub fn fly_offline<V: SimVehicle>(
         let decided = exposed + DECISION_DELAY_US;
         wire.advance_to(decided);
         let t0 = Instant::now();
-        let obs = pipeline.process(&frame)?;
+        let prior = core.image_prior();
+        let obs = pipeline.process_with(&frame, prior.as_ref())?;
         processing.push(t0.elapsed().as_micros() as u64);
         report.frames += 1;
         report.tracked_frames += obs.is_some() as u64;
         let view = wire.session.view();
-        if let Some(out) = core.on_frame(setup.start_us + decided, frame.t_us, obs.as_ref(), &view)
-        {
+        let out = core.on_frame(setup.start_us + decided, frame.t_us, obs.as_ref(), &view);
+        frames.push(FrameRecord {
+            t_us: frame.t_us,
+            prior,
+            obs,
+            decision: core.last_decision(),
+        });
+        if let Some(out) = out {
             wire.deliver_to_vehicle(decided, &out.message);
             latency.push(DECISION_DELAY_US);
             report.estimates.push(crate::bridge::SentEstimate {
@@ -222,5 +245,6 @@ pub fn fly_offline<V: SimVehicle>(
         vision,
         start_us: setup.start_us,
         bridge: report,
+        frames,
     })
 }

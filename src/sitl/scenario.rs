@@ -78,6 +78,32 @@ pub struct Scenario {
     pub gnss_outages: Vec<OutageSection>,
     #[serde(default)]
     pub autopilot: AutopilotSection,
+    /// How `sim` runs the bridge on this flight.
+    #[serde(default)]
+    pub run: RunSection,
+}
+
+/// `[run]`: how `sim` runs the bridge.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunSection {
+    /// The bridge starts this long before GNSS is first lost, seconds. In the field it runs
+    /// from take-off, long before GNSS fails; negative: it starts after the loss (a bridge
+    /// restarted mid-flight with GNSS already lost).
+    #[serde(default = "default_lead_s")]
+    pub lead_s: f64,
+}
+
+fn default_lead_s() -> f64 {
+    12.0
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        RunSection {
+            lead_s: default_lead_s(),
+        }
+    }
 }
 
 fn default_start_unix_s() -> f64 {
@@ -249,6 +275,7 @@ impl Scenario {
         self.gnss.validate(c, "gnss")?;
         self.resolve_outages(&traj, c)?;
         self.validate_autopilot(c)?;
+        c.range("run.lead_s", self.run.lead_s, -3600.0, 3600.0)?;
         // The camera must see something: the trajectory's start or frame box in front of it.
         let cam = self.camera_model(&traj);
         if !cam.fx().is_finite() || cam.fx() <= 0.0 {

@@ -206,6 +206,8 @@ mod tests {
                 t_us: (start + k * 40_000) as i64,
                 t_s: k as f64 * 0.04,
                 visible: true,
+                drone_px: None,
+                nearest_bird_px: None,
             })
             .collect();
         // Estimates for every frame from 10.2 s on, received 3 ms after capture, 0.5 m off;
@@ -242,6 +244,8 @@ mod tests {
             t_us: 10,
             t_s: 1.0,
             visible: true,
+            drone_px: None,
+            nearest_bird_px: None,
         }];
         let input = ScoreInput {
             vision: &[],

@@ -222,6 +222,10 @@ pub struct FrameTruth {
     pub t_s: f64,
     /// The drone was visible (at least partly in the image).
     pub visible: bool,
+    /// The drone's true centroid, pixels, when rendered.
+    pub drone_px: Option<(f64, f64)>,
+    /// The bird or insect nearest to the drone, pixels.
+    pub nearest_bird_px: Option<(f64, f64)>,
 }
 
 /// How a [`WorldSource`] times its frames.
@@ -321,10 +325,20 @@ impl FrameSource for WorldSource {
                 due
             }
         };
+        let drone_px = truth.drone.as_ref().map(|d| (d.u, d.v));
+        let nearest_bird_px = drone_px.and_then(|(u, v)| {
+            truth.birds.iter().map(|b| (b.u, b.v)).min_by(|a, b| {
+                (a.0 - u)
+                    .hypot(a.1 - v)
+                    .total_cmp(&(b.0 - u).hypot(b.1 - v))
+            })
+        });
         self.truth.lock().unwrap().push(FrameTruth {
             t_us,
             t_s,
             visible: truth.drone.as_ref().is_some_and(|d| d.visible()),
+            drone_px,
+            nearest_bird_px,
         });
         self.stats.delivered += 1;
         Frame::new(t_us, k, m).map(Some).map_err(err)

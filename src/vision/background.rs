@@ -19,6 +19,7 @@ use opencv::imgproc;
 use opencv::prelude::*;
 
 use super::blobs::PixelRect;
+use super::reseed::{fill, ring_spread, Patch, MAX_RING_SPREAD};
 
 /// Foreground pixels are learned at this share of the background rate.
 const FOREGROUND_RATE_SHARE: f64 = 0.1;
@@ -28,6 +29,17 @@ const DEVIATION_CLAMP: f64 = 1.5;
 const MAX_FULL_RES_RATE: f64 = 0.25;
 /// Frames sampled for the start-up median.
 const BOOT_SAMPLES: usize = 7;
+/// A common brightness change of the whole frame beyond this share is an exposure step
+/// (the slow drift of a real exposure is a small fraction of a per cent per frame, and the
+/// running mean follows that by itself).
+const EXPOSURE_STEP_MIN: f64 = 0.005;
+/// Every this many processing pixels are sampled for the exposure ratio ...
+const EXPOSURE_SAMPLE_STRIDE: usize = 7;
+/// ... among those with a reference of at least this grey level (dark pixels say little
+/// about a ratio) ...
+const EXPOSURE_MIN_LEVEL: u8 = 24;
+/// ... and at least this many are needed.
+const EXPOSURE_MIN_SAMPLES: usize = 200;
 
 /// Parameters of the background model.
 #[derive(Debug, Clone, Copy)]
@@ -160,6 +172,121 @@ impl Background {
             &mut self.thr_u8,
         )?;
         Ok(())
+    }
+
+    /// Follow an exposure step at once: when the frame `small` (processing scale) is brighter
+    /// or darker than the reference by a common factor beyond [`EXPOSURE_STEP_MIN`] (the
+    /// median ratio over a sparse sample, which a drone, birds and foliage cannot move), both
+    /// references are scaled by it. A camera that re-exposes (auto-exposure, the sun out of a
+    /// cloud) changes every pixel by several per cent in one frame; learned at the running
+    /// rate, the whole sky would be foreground for seconds and the drone lost in it. Returns
+    /// the factor applied, if any.
+    pub fn follow_exposure_step(&mut self, small: &Mat) -> opencv::Result<Option<f64>> {
+        if self.booting {
+            return Ok(None);
+        }
+        let f = small.data_bytes()?;
+        let r = self.small_u8.data_bytes()?;
+        let mut ratios: Vec<f32> = f
+            .iter()
+            .zip(r)
+            .step_by(EXPOSURE_SAMPLE_STRIDE)
+            .filter(|(_, &b)| b >= EXPOSURE_MIN_LEVEL)
+            .map(|(&a, &b)| a as f32 / b as f32)
+            .collect();
+        if ratios.len() < EXPOSURE_MIN_SAMPLES {
+            return Ok(None);
+        }
+        let mid = ratios.len() / 2;
+        let g = *ratios.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1 as f64;
+        if (g - 1.0).abs() < EXPOSURE_STEP_MIN {
+            return Ok(None);
+        }
+        let mut scaled = Mat::default();
+        self.small_f.convert_to(&mut scaled, CV_32F, g, 0.0)?;
+        self.small_f = scaled;
+        self.small_f
+            .convert_to(&mut self.small_u8, CV_8U, 1.0, 0.0)?;
+        let top = 255i32 << 7;
+        for a in self.full_acc.iter_mut() {
+            *a = ((*a as f64 * g).round() as i32).clamp(0, top) as i16;
+        }
+        let fu = self.full_u8.data_bytes_mut()?;
+        for (o, &a) in fu.iter_mut().zip(&self.full_acc) {
+            *o = ((a as i32 + 64) >> 7).clamp(0, 255) as u8;
+        }
+        tracing::debug!(
+            "background: exposure step of {:+.1} % followed",
+            100.0 * (g - 1.0)
+        );
+        Ok(Some(g))
+    }
+
+    /// Fill the reference under `r` (full-resolution pixels) from its surroundings, at both
+    /// scales (see [`super::reseed`]): for a drone the start-up median took in because it
+    /// held still in every sampled frame. Returns false, changing nothing, where the
+    /// surroundings are textured (an interpolation there would be a ghost) or `r` leaves
+    /// no room for a ring inside the image.
+    pub fn reseed(&mut self, r: PixelRect) -> opencv::Result<bool> {
+        if self.booting {
+            return Ok(false);
+        }
+        let (w, h) = (self.full_u8.cols() as usize, self.full_u8.rows() as usize);
+        let Some(p) = Patch::clipped(r.x, r.y, r.w, r.h, w, h) else {
+            return Ok(false);
+        };
+        // The patch and its ring, as a local plane.
+        let (lx, ly, lw, lh) = (p.x - 1, p.y - 1, p.w + 2, p.h + 2);
+        let local = Patch {
+            x: 1,
+            y: 1,
+            w: p.w,
+            h: p.h,
+        };
+        let mut plane: Vec<f64> = (0..lw * lh)
+            .map(|i| self.full_acc[(ly + i / lw) * w + lx + i % lw] as f64 / 128.0)
+            .collect();
+        if ring_spread(&plane, lw, &local) > MAX_RING_SPREAD {
+            return Ok(false);
+        }
+        fill(&mut plane, lw, &local);
+        let fu = self.full_u8.data_bytes_mut()?;
+        for j in 0..p.h {
+            for i in 0..p.w {
+                let v = plane[(j + 1) * lw + i + 1].clamp(0.0, 255.0);
+                let k = (p.y + j) * w + p.x + i;
+                self.full_acc[k] = (v * 128.0).round() as i16;
+                fu[k] = v.round() as u8;
+            }
+        }
+        let (sw, sh) = (self.small_u8.cols(), self.small_u8.rows());
+        if let Some(sr) = scaled_rect(r, self.div, sw, sh) {
+            if let Some(sp) =
+                Patch::clipped(sr.x, sr.y, sr.width, sr.height, sw as usize, sh as usize)
+            {
+                let sw = sw as usize;
+                let (lx, ly, lw, lh) = (sp.x - 1, sp.y - 1, sp.w + 2, sp.h + 2);
+                let local = Patch {
+                    x: 1,
+                    y: 1,
+                    w: sp.w,
+                    h: sp.h,
+                };
+                let sf = self.small_f.data_typed_mut::<f32>()?;
+                let mut plane: Vec<f64> = (0..lw * lh)
+                    .map(|i| sf[(ly + i / lw) * sw + lx + i % lw] as f64)
+                    .collect();
+                fill(&mut plane, lw, &local);
+                for j in 0..sp.h {
+                    for i in 0..sp.w {
+                        sf[(sp.y + j) * sw + sp.x + i] = plane[(j + 1) * lw + i + 1] as f32;
+                    }
+                }
+                self.small_f
+                    .convert_to(&mut self.small_u8, CV_8U, 1.0, 0.0)?;
+            }
+        }
+        Ok(true)
     }
 
     /// Take the current frame as background at `pixels` (full-resolution (x, y)) and at

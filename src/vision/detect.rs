@@ -166,6 +166,16 @@ impl Detector {
         self.background.as_ref().map(|b| b.full())
     }
 
+    /// Fill the background reference under `r` from its surroundings (a still drone taken
+    /// into it at start-up); false when it cannot be done there (textured surroundings, not
+    /// started yet).
+    pub fn reseed(&mut self, r: PixelRect) -> Result<bool> {
+        match self.background.as_mut() {
+            Some(bg) => bg.reseed(r).map_err(cv),
+            None => Ok(false),
+        }
+    }
+
     /// Detect moving objects in `frame`. `protect` are full-resolution regions held by
     /// tracks: the background does not learn them (so a hovering drone is not absorbed).
     pub fn detect(&mut self, frame: &Frame, protect: &[PixelRect]) -> Result<Vec<Blob>> {
@@ -202,6 +212,7 @@ impl Detector {
             self.last = DetectStats::default();
             return Ok(Vec::new());
         };
+        bg.follow_exposure_step(&self.small)?;
         // The background learns around foreground of either sign; candidates may be
         // restricted to one sign.
         core::absdiff(&self.small, bg.small(), &mut self.diff)?;

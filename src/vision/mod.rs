@@ -8,7 +8,8 @@
 //!   [`capture`]: video files (MJPG straight to grey); [`live`]: cameras and streams with
 //!   stall detection and reconnect; [`frame`]: the timestamped grey frame.
 //! - [`detect`]: candidates at processing scale ([`candidates`]), measured at full resolution
-//!   ([`measure`]) against the reference of [`background`]; [`mask`]: ignore polygons;
+//!   ([`measure`]) against the reference of [`background`] (patched from its surroundings by
+//!   [`reseed`] where it took in a drone that held still); [`mask`]: ignore polygons;
 //!   [`settings`]: `[vision]`.
 
 pub mod background;
@@ -21,6 +22,7 @@ pub mod live;
 pub mod mask;
 pub mod measure;
 pub mod pipeline;
+pub mod reseed;
 pub mod settings;
 pub mod source;
 

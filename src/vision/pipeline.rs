@@ -10,12 +10,22 @@ use super::settings::VisionSettings;
 use crate::error::Result;
 use crate::tracking::{ImagePrior, TrackObservation, Tracker, TrackerStats, TrackingSettings};
 
+/// The expected place must stay empty of tracks this long before its reference is refilled,
+/// µs (a drone there moves into a track within a few frames).
+const RESEED_AFTER_US: i64 = 500_000;
+/// At most one refill per this time, µs.
+const RESEED_INTERVAL_US: i64 = 3_000_000;
+
 /// The vision front end for one stream of frames.
 pub struct VisionPipeline {
     vision: VisionSettings,
     detector: Option<Detector>,
     tracker: Tracker,
     blobs: Vec<Blob>,
+    /// Since when the sharp prior's region has had no track, µs.
+    prior_empty_since: Option<i64>,
+    last_reseed_us: Option<i64>,
+    reseeds: u64,
 }
 
 impl VisionPipeline {
@@ -26,7 +36,49 @@ impl VisionPipeline {
             detector: None,
             tracker: Tracker::new(tracking),
             blobs: Vec::new(),
+            prior_empty_since: None,
+            last_reseed_us: None,
+            reseeds: 0,
         }
+    }
+
+    /// How many times the reference was refilled where the drone was expected.
+    pub fn reseeds(&self) -> u64 {
+        self.reseeds
+    }
+
+    /// A drone that hovered still since the camera started is in the background reference
+    /// (the start-up median saw it in every sample) and is never detected. When the bridge
+    /// knows sharply where the drone is and no track has been there for a while, the
+    /// reference under that place is refilled from its surroundings, so whatever is there
+    /// shows again.
+    fn reseed_if_absent(&mut self, t_us: i64, prior: Option<&ImagePrior>) -> Result<()> {
+        let Some(p) = prior.filter(|p| p.sharp()) else {
+            self.prior_empty_since = None;
+            return Ok(());
+        };
+        let occupied = self.tracker.tracks().iter().any(|t| {
+            let q = t.kf.position();
+            p.distance(q.x, q.y) * p.radius_px.max(1.0) <= p.radius_px + t.size_px()
+        });
+        if occupied {
+            self.prior_empty_since = None;
+            return Ok(());
+        }
+        let since = *self.prior_empty_since.get_or_insert(t_us);
+        let due = self
+            .last_reseed_us
+            .is_none_or(|l| t_us - l >= RESEED_INTERVAL_US);
+        if t_us - since >= RESEED_AFTER_US && due {
+            if let Some(det) = self.detector.as_mut() {
+                if det.reseed(p.region())? {
+                    self.reseeds += 1;
+                    tracing::debug!("background refilled where the drone is expected");
+                }
+            }
+            self.last_reseed_us = Some(t_us);
+        }
+        Ok(())
     }
 
     /// Detect and track in `frame`; the primary track's measurement when it has one.
@@ -50,9 +102,11 @@ impl VisionPipeline {
         };
         let protect = self.tracker.protect_regions(prior);
         self.blobs = det.detect(frame, &protect)?;
-        Ok(self
+        let obs = self
             .tracker
-            .update_with(frame.t_us, frame.index, &self.blobs, prior))
+            .update_with(frame.t_us, frame.index, &self.blobs, prior);
+        self.reseed_if_absent(frame.t_us, prior)?;
+        Ok(obs)
     }
 
     /// Blobs of the last frame.
