@@ -296,6 +296,42 @@ pub enum BenchKind {
     /// The bridge's capture → VISION_POSITION_ESTIMATE written latency on one core, on a
     /// simulated landing at 1440x1080, 25 fps.
     Bridge(BenchBridgeArgs),
+    /// The integrity targets on randomized scenes (pads 15-120 m away, birds, insects,
+    /// foliage, exposure steps), each flown with the bridge running, restarted after GNSS
+    /// loss, and started over a hovering drone; a tuning half and a held-out half of seeds.
+    Integrity(BenchIntegrityArgs),
+}
+
+/// Which seeds of the scene generator a bench flies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SceneHalf {
+    /// Seeds that may be looked at while tuning.
+    Tuning,
+    /// Seeds that are only reported (a user's site nobody tuned on).
+    HeldOut,
+    Both,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchIntegrityArgs {
+    /// Number of scenes (split evenly between the halves with --half both).
+    #[arg(long, default_value_t = 20)]
+    pub scenes: usize,
+    /// Six scenes (three per half): the development set.
+    #[arg(long)]
+    pub quick: bool,
+    /// Which half of the seeds.
+    #[arg(long, value_enum, default_value = "both")]
+    pub half: SceneHalf,
+    /// Scenes flown at once (one core each).
+    #[arg(long, default_value_t = 2)]
+    pub jobs: usize,
+    /// Every run's outputs (metrics, frames.csv, estimates.csv, plots) go here.
+    #[arg(long, value_name = "DIR", default_value = "sim-out/bench-integrity")]
+    pub out: PathBuf,
+    /// Also print the rows as JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

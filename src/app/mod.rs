@@ -2,6 +2,7 @@
 //! Errors become `anyhow` here; [`exit_code`] maps them onto DESIGN.md §3's exit codes.
 
 pub mod bench_bridge;
+pub mod bench_integrity;
 pub mod bench_regress;
 pub mod bench_vision;
 pub mod collect;
@@ -62,6 +63,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             BenchKind::Regress(a) => bench_regress::run(a, &settings),
             BenchKind::Vision(a) => bench_vision::run(&settings, a),
             BenchKind::Bridge(a) => bench_bridge::run(a, &settings),
+            BenchKind::Integrity(a) => bench_integrity::run(a, &settings),
         },
     }
 }

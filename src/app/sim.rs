@@ -60,6 +60,9 @@ pub struct SimReport {
     pub processing_p50_ms: f64,
     /// Estimates the integrity gate refused on the landing, by reason.
     pub refused: crate::integrity::RefusalCounts,
+    /// What the tracker followed, frame by frame (simulated time only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tracking: Option<TrackingScore>,
     /// The trained model's validation (random and time-blocked splits) on the collection.
     pub training: Validation,
     /// Collection frames with a confirmed track / labelled for training.
@@ -68,6 +71,57 @@ pub struct SimReport {
     /// Where the outputs went.
     pub out_dir: PathBuf,
     pub plots: Vec<PathBuf>,
+}
+
+/// What the tracker followed on the landing, against the renderer's truth.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct TrackingScore {
+    /// Frames whose primary measurement was not on the drone, and of those the ones nearer a
+    /// bird or insect than the drone.
+    pub off_drone_frames: u64,
+    pub bird_frames: u64,
+    /// Of the estimates sent, those from a frame not on the drone.
+    pub sent_off_drone: u64,
+    /// First estimate received in the first outage, seconds after the drone was first
+    /// visible to the bridge in it (the bridge may start after the outage began).
+    pub first_after_visible_s: Option<f64>,
+}
+
+/// A measurement farther than this from the drone's true centroid (px), or than half its
+/// box, is not on the drone.
+const ON_DRONE_PX: f64 = 8.0;
+
+fn tracking_score(
+    truth: &[FrameTruth],
+    log: &[FrameRecord],
+    vision_rx_s: &[f64],
+    outage: (f64, f64),
+) -> TrackingScore {
+    let mut t = TrackingScore::default();
+    for (f, r) in truth.iter().zip(log) {
+        let (Some(o), Some(d)) = (r.obs, f.drone_px) else {
+            continue;
+        };
+        let to_drone = (o.u - d.0).hypot(o.v - d.1);
+        if to_drone <= ON_DRONE_PX.max(0.5 * o.w.max(o.h) as f64) {
+            continue;
+        }
+        t.off_drone_frames += 1;
+        let to_bird = f.nearest_bird_px.map(|b| (o.u - b.0).hypot(o.v - b.1));
+        t.bird_frames += to_bird.is_some_and(|b| b < to_drone) as u64;
+        t.sent_off_drone += (r.decision == FrameDecision::Sent) as u64;
+    }
+    let visible = truth
+        .iter()
+        .find(|f| f.visible && f.t_s >= outage.0 && f.t_s < outage.1)
+        .map(|f| f.t_s);
+    t.first_after_visible_s = visible.and_then(|v| {
+        vision_rx_s
+            .iter()
+            .find(|&&rx| rx >= outage.0 && rx < outage.1)
+            .map(|rx| rx - v)
+    });
+    t
 }
 
 /// p50/p99 pair, ms.
@@ -219,6 +273,13 @@ pub fn simulate(
             },
         )?
     };
+    let rx_s: Vec<f64> = landing
+        .vision
+        .iter()
+        .map(|v| v.t_us as f64 * 1e-6)
+        .collect();
+    let tracking = (!landing.frame_log.is_empty())
+        .then(|| tracking_score(&landing.frames, &landing.frame_log, &rx_s, first_outage));
     let report = SimReport {
         scenario: scenario.name.clone(),
         score: run,
@@ -229,6 +290,7 @@ pub fn simulate(
         },
         processing_p50_ms: landing.bridge.processing.p50,
         refused: landing.bridge.refusals,
+        tracking,
         training: model.validation.clone(),
         collection_frames: frames,
         collection_tracked: tracked,

@@ -224,7 +224,11 @@ impl BridgeCore {
             },
         );
         self.decision = FrameDecision::NoOrigin;
-        let (ned, sigma) = self.estimator.to_ekf(&sm.ned, &sm.sigma, view.origin)?;
+        // The smoother averages frames as if their errors were independent; the range error
+        // of a blob's size is not (a view factor or a segmentation bias lasts seconds), so the
+        // σ sent is never below the single frame's calibrated σ.
+        let sent_sigma = sm.sigma.zip_map(&est.sigma, f64::max);
+        let (ned, sigma) = self.estimator.to_ekf(&sm.ned, &sent_sigma, view.origin)?;
         let raw = self
             .estimator
             .to_ekf(&est.ned, &est.sigma, view.origin)

@@ -187,7 +187,19 @@ struct Trusted {
     reference: Reference,
     last_accepted_us: i64,
     proven_us: i64,
+    /// Recent mean squared innovation per axis in units of its σ (1 when σ means what it
+    /// says), and when it was last updated, µs.
+    nis: f64,
+    nis_us: i64,
 }
+
+/// Time constant of the innovation average that scales σ, seconds: a segmentation burst
+/// (the drone merging with a tree crown, a bird across it) lasts a fraction of a second to
+/// seconds.
+const INNOVATION_WINDOW_S: f64 = 1.0;
+/// One frame's squared innovation counts at most this much (one wild frame is refused, not
+/// allowed to blow σ up for a second).
+const INNOVATION_CAP: f64 = 16.0;
 
 #[derive(Debug, Clone, Copy)]
 struct Probation {
@@ -283,11 +295,23 @@ impl IntegrityGate {
             .filter(|t| t.track == x.track && x.t_us - t.last_accepted_us <= timeout_us);
         if let Some(t) = continuing {
             let p = t.reference.predict(x.t_us, &self.kin);
+            let nis = self.note_innovation(&p, x);
             if !p.admits(&x.position, &x.sigma_m, g) {
                 return Verdict::Refuse(Refusal::Motion);
             }
+            // While GNSS is good its position is independent of the camera: a track that
+            // drifted onto something else is refused however smoothly it moved there.
+            let fresh_gnss = ctx
+                .gnss
+                .filter(|r| x.t_us - r.t_us <= max_age_us)
+                .map(|r| r.predict(x.t_us, &self.kin));
+            if fresh_gnss.is_some_and(|r| !r.admits(&x.position, &x.sigma_m, g)) {
+                return Verdict::Refuse(Refusal::Prior);
+            }
+            // σ means what it says: when the track's recent estimates scatter about it more
+            // than their σ claims (a burst of bad segmentations), σ grows to match.
             return Verdict::Accept {
-                sigma_scale: scale * self.acquisition_scale(t.proven_us, x.t_us),
+                sigma_scale: scale * self.acquisition_scale(t.proven_us, x.t_us) * nis.sqrt(),
             };
         }
         // A new track, or the trusted one back from a gap: it must be where the drone can be.
@@ -323,10 +347,32 @@ impl IntegrityGate {
             },
             last_accepted_us: x.t_us,
             proven_us: x.t_us,
+            nis: 1.0,
+            nis_us: x.t_us,
         });
         Verdict::Accept {
             sigma_scale: scale * self.s.acquire_sigma_scale,
         }
+    }
+
+    /// Fold `x`'s innovation against `p` into the trusted track's average; returns the
+    /// average (at least 1).
+    fn note_innovation(&mut self, p: &Prediction, x: &GateInput) -> f64 {
+        let Some(t) = self.trusted.as_mut() else {
+            return 1.0;
+        };
+        let z2: f64 = (0..3)
+            .map(|k| {
+                let d = x.position[k] - p.position[k];
+                d * d / (x.sigma_m[k].powi(2) + p.sigma_m[k].powi(2)).max(1e-12)
+            })
+            .sum::<f64>()
+            / 3.0;
+        let dt = ((x.t_us - t.nis_us) as f64 * 1e-6).max(0.0);
+        let w = 1.0 - (-dt / INNOVATION_WINDOW_S).exp();
+        t.nis += w * (z2.min(INNOVATION_CAP) - t.nis);
+        t.nis_us = x.t_us;
+        t.nis.max(1.0)
     }
 
     fn acquisition_scale(&self, proven_us: i64, t_us: i64) -> f64 {

@@ -72,29 +72,35 @@ pub fn context(
     s: &IntegritySettings,
     gnss: &GnssSettings,
 ) -> GateContext {
+    let anchor = view.last_good_position.map(|p| {
+        let (h, v) = view
+            .last_good_accuracy_m
+            .unwrap_or((gnss.max_h_acc_m, gnss.max_v_acc_m));
+        let (h, v) = (h.max(GNSS_SIGMA_FLOOR_M), v.max(GNSS_SIGMA_FLOOR_M));
+        reference(
+            site,
+            &p,
+            Vector3::new(h, h, v),
+            GNSS_VELOCITY_SIGMA_MPS,
+            ReferenceKind::Gnss,
+        )
+    });
     GateContext {
         height: view.position.map(|p| HeightFix {
             t_us: p.t_us as i64,
             down_m: site_ned(site, &p.value).z,
         }),
-        gnss: view.last_good_position.map(|p| {
-            let (h, v) = view
-                .last_good_accuracy_m
-                .unwrap_or((gnss.max_h_acc_m, gnss.max_v_acc_m));
-            let (h, v) = (h.max(GNSS_SIGMA_FLOOR_M), v.max(GNSS_SIGMA_FLOOR_M));
-            reference(
-                site,
-                &p,
-                Vector3::new(h, h, v),
-                GNSS_VELOCITY_SIGMA_MPS,
-                ReferenceKind::Gnss,
-            )
-        }),
+        gnss: anchor,
         vehicle: view.position.map(|p| {
+            // Dead reckoning since the last good fix, or nothing known of it.
+            let horizontal = anchor.map_or(s.ekf_sigma_m, |a| {
+                let since = (p.t_us as i64 - a.t_us).max(0) as f64 * 1e-6;
+                (a.sigma_m.x + s.ekf_drift_mps * since).min(s.ekf_sigma_m)
+            });
             reference(
                 site,
                 &p,
-                Vector3::new(s.ekf_sigma_m, s.ekf_sigma_m, s.height_sigma_m),
+                Vector3::new(horizontal, horizontal, s.height_sigma_m),
                 VEHICLE_VELOCITY_SIGMA_MPS,
                 ReferenceKind::Vehicle,
             )

@@ -24,9 +24,12 @@ pub struct IntegritySettings {
     pub height_sigma_m: f64,
     /// The vehicle's height is used for this long after its last report, seconds.
     pub height_max_age_s: f64,
-    /// σ of the vehicle's own position estimate when it is the only reference (no GNSS fix
-    /// and no trusted track yet: a bridge restarted with GNSS lost), metres.
+    /// σ of the vehicle's own position estimate when it is the only reference (no good
+    /// GNSS position known: a bridge restarted with GNSS lost), metres; after a good GNSS
+    /// position it starts from that fix's σ and grows by `ekf_drift_mps` per second of
+    /// dead reckoning, up to `ekf_sigma_m`.
     pub ekf_sigma_m: f64,
+    pub ekf_drift_mps: f64,
     /// Consecutive estimates of a new track (or of one back from a gap) that must agree with
     /// the reference before any is sent.
     pub prove_frames: u32,
@@ -54,6 +57,7 @@ impl Default for IntegritySettings {
             height_sigma_m: 1.0,
             height_max_age_s: 1.0,
             ekf_sigma_m: 5.0,
+            ekf_drift_mps: 0.5,
             prove_frames: 5,
             prove_s: 2.0,
             acquire_sigma_scale: 2.0,
@@ -77,6 +81,7 @@ impl IntegritySettings {
             60.0,
         )?;
         c.positive("integrity.ekf_sigma_m", self.ekf_sigma_m)?;
+        c.positive("integrity.ekf_drift_mps", self.ekf_drift_mps)?;
         c.at_least_one("integrity.prove_frames", self.prove_frames as usize)?;
         c.range("integrity.prove_s", self.prove_s, 0.0, 60.0)?;
         c.range(

@@ -70,9 +70,22 @@ pub struct DroneTruth {
     pub pose: DronePose,
     /// Distance from the camera, metres.
     pub distance_m: f64,
+    /// Mean grey-level difference between the drone and what it hides, over its silhouette,
+    /// after exposure: how much it stands out (a dark drone in front of dark trees does not).
+    pub contrast: f64,
 }
 
+/// A drone that stands out from what it hides by less than this many noise σ is not
+/// detectable by differencing against the background, however large it is.
+pub const DETECTABLE_NOISE_SIGMAS: f64 = 3.0;
+
 impl DroneTruth {
+    /// Whether it is visible (see [`DroneTruth::visible`]) and stands out from its
+    /// background by at least [`DETECTABLE_NOISE_SIGMAS`] × `noise_sigma` grey levels.
+    pub fn detectable(&self, noise_sigma: f64) -> bool {
+        self.visible() && self.contrast >= DETECTABLE_NOISE_SIGMAS * noise_sigma
+    }
+
     /// Whether enough of the drone is visible to be measured (≥ 4 px² and ≥ 30 % of it).
     pub fn visible(&self) -> bool {
         self.area >= 4.0 && self.area >= 0.3 * self.full_area
@@ -221,9 +234,11 @@ impl Renderer {
                 }
             }
         };
+        let mut contrast = 0.0;
         for front in [false, true] {
             if front {
                 if let Some(d) = &drone_cov {
+                    contrast = mean_contrast(&self.radiance, w as usize, &d.0, d.3);
                     paint(&mut self.radiance, &d.0, d.3, 1.0);
                 }
             }
@@ -281,6 +296,7 @@ impl Renderer {
                 mask: vis,
                 pose,
                 distance_m: depth,
+                contrast: contrast * gain as f64,
             }
         });
         let birds = bird_cov
@@ -300,6 +316,26 @@ impl Renderer {
             drone: drone_truth,
             birds,
         }
+    }
+}
+
+/// Coverage-weighted mean |value − background| over `cov` (radiance, row-major `w` wide).
+fn mean_contrast(rad: &[f32], w: usize, cov: &Coverage, value: f32) -> f64 {
+    let (mut sum, mut wsum) = (0.0f64, 0.0f64);
+    for r in 0..cov.h {
+        let row = (cov.y0 as usize + r) * w + cov.x0 as usize;
+        for c in 0..cov.w {
+            let a = cov.alpha[r * cov.w + c] as f64;
+            if a > 0.0 {
+                sum += a * (value - rad[row + c]).abs() as f64;
+                wsum += a;
+            }
+        }
+    }
+    if wsum > 0.0 {
+        sum / wsum
+    } else {
+        0.0
     }
 }
 

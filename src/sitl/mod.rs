@@ -58,6 +58,7 @@ pub mod peer;
 pub mod replay;
 pub mod responder;
 pub mod scenario;
+pub mod scenes;
 pub mod score;
 pub mod trajectory;
 pub mod vehicle;

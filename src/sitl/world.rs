@@ -220,7 +220,8 @@ pub struct FrameTruth {
     pub t_us: i64,
     /// Seconds from the flight start.
     pub t_s: f64,
-    /// The drone was visible (at least partly in the image).
+    /// The drone was visible: enough of it in the image and unoccluded, standing out from
+    /// what it hides by more than the sensor noise ([`crate::sim::render::DroneTruth::detectable`]).
     pub visible: bool,
     /// The drone's true centroid, pixels, when rendered.
     pub drone_px: Option<(f64, f64)>,
@@ -336,7 +337,10 @@ impl FrameSource for WorldSource {
         self.truth.lock().unwrap().push(FrameTruth {
             t_us,
             t_s,
-            visible: truth.drone.as_ref().is_some_and(|d| d.visible()),
+            visible: truth
+                .drone
+                .as_ref()
+                .is_some_and(|d| d.detectable(self.world.sensor.noise_sigma as f64)),
             drone_px,
             nearest_bird_px,
         });

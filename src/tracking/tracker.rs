@@ -171,7 +171,14 @@ impl Tracker {
         self.spawn(t_us, blobs, &taken);
         let prior = prior.filter(|p| (p.t_us - t_us).abs() <= PRIOR_MAX_SKEW_US);
         self.choose_primary(t_us, prior);
-        self.observation(t_us, frame)
+        let obs = self.observation(t_us, frame)?;
+        // A sharp prior knows where the drone is better than one frame's association: a
+        // primary measured elsewhere (it took a blob beside the drone when the drone's own
+        // went missing) reports nothing until it is back, or gives way.
+        let elsewhere = prior
+            .filter(|p| p.sharp())
+            .is_some_and(|p| !p.admits(obs.u, obs.v, obs.area, obs.w.max(obs.h) as f64));
+        (!elsewhere).then_some(obs)
     }
 
     /// Phase 1: every track's filter to `t_us`.
@@ -277,7 +284,12 @@ impl Tracker {
             .map(|(sign, _)| sign);
         uav_sign
             .is_none_or(|sign| t.polarity.abs() >= POLARITY_SETTLED && t.polarity.signum() == sign)
-            && t.confirmed
+            && self.regular(t)
+    }
+
+    /// Confirmed, a long history, area that does not flicker, measured in this frame.
+    fn regular(&self, t: &Track) -> bool {
+        t.confirmed
             && t.hits >= self.s.primary_min_hits
             && t.area_jitter <= self.s.primary_max_area_jitter
             && t.blob.is_some()
@@ -302,18 +314,33 @@ impl Tracker {
         self.stats.primaries += 1;
     }
 
-    /// With a prior: the candidate at the drone's expected place and size, nearest to it;
-    /// a still one qualifies (a hovering drone). The primary keeps its place while it fits
-    /// (or has no measurement this frame).
+    /// With a prior: the candidate at the drone's expected place and size, nearest to it.
+    /// Where the prior is sharp (the place is known within a few drone spans), a still
+    /// candidate qualifies (a hovering drone), and so does one on the other side of the
+    /// background than the drone was (a dark drone that sank from the sky in front of the
+    /// ground: its ghost is where the drone was, not where it is expected). Where it is
+    /// vague (the drone unseen for seconds), a candidate needs the usual evidence: the
+    /// UAV's side of the background and motion by at least its own size — a swaying crown
+    /// at the tree line sits still wherever the prior lets it. The primary keeps its place while it fits (or has
+    /// no measurement this frame).
     fn choose_with_prior(&mut self, t_us: i64, p: &ImagePrior) {
         let fits = |t: &Track| {
             t.blob
                 .is_some_and(|b| p.admits(b.u, b.v, b.silhouette, b.w.max(b.h) as f64))
         };
+        // Vague: it must have crossed at least its own size since it started (foliage and
+        // cloud edges sway in place by a few pixels; a flying drone translates).
+        let evidence = |t: &Track| {
+            if p.sharp() {
+                self.regular(t)
+            } else {
+                self.qualifies(t, t_us) && t.travel >= self.s.primary_min_travel_px.max(t.size_px())
+            }
+        };
         let best = self
             .tracks
             .iter()
-            .filter(|t| self.qualifies(t, t_us) && fits(t) && Some(t.id) != self.primary)
+            .filter(|t| evidence(t) && fits(t) && Some(t.id) != self.primary)
             .min_by(|a, b| {
                 let (ba, bb) = (a.blob.expect("qualifies"), b.blob.expect("qualifies"));
                 p.distance(ba.u, ba.v).total_cmp(&p.distance(bb.u, bb.v))
@@ -329,8 +356,16 @@ impl Tracker {
             None => true,
             Some(_) => self.prior_misfits >= PRIOR_MISFIT_FRAMES,
         };
-        if let (true, Some(id)) = (replace, best) {
-            self.set_primary(id);
+        match (replace, best) {
+            (true, Some(id)) => self.set_primary(id),
+            // A sharp prior says the drone is not where the primary is: it stops being the
+            // drone, whether or not another track can take over (when the prior later goes
+            // vague, a track must earn the primary again).
+            (true, None) if primary.is_some() && p.sharp() => {
+                self.primary = None;
+                self.prior_misfits = 0;
+            }
+            _ => {}
         }
     }
 
