@@ -236,7 +236,7 @@ impl BridgeCore {
         let sample = PositionSample {
             capture_t_us: o.t_us.max(0) as u64,
             ned_m: to_array(ned),
-            sigma_m: to_array(sigma * sigma_scale),
+            sigma_m: to_array(sigma.component_mul(&sigma_scale)),
             track_id: o.track,
         };
         let message = match self.sender.decide_message(now_us, &sample, view) {

@@ -174,9 +174,9 @@ pub struct SizeFit {
 /// The gate's verdict.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Verdict {
-    /// Send it, with σ multiplied by `sigma_scale` (≥ 1).
+    /// Send it, with σ multiplied by `sigma_scale` (≥ 1, per axis).
     Accept {
-        sigma_scale: f64,
+        sigma_scale: Vector3<f64>,
     },
     Refuse(Refusal),
 }
@@ -187,9 +187,9 @@ struct Trusted {
     reference: Reference,
     last_accepted_us: i64,
     proven_us: i64,
-    /// Recent mean squared innovation per axis in units of its σ (1 when σ means what it
-    /// says), and when it was last updated, µs.
-    nis: f64,
+    /// Recent mean squared innovation of each axis in units of its σ (1 when σ means what
+    /// it says), and when it was last updated, µs.
+    nis: Vector3<f64>,
     nis_us: i64,
 }
 
@@ -311,7 +311,8 @@ impl IntegrityGate {
             // σ means what it says: when the track's recent estimates scatter about it more
             // than their σ claims (a burst of bad segmentations), σ grows to match.
             return Verdict::Accept {
-                sigma_scale: scale * self.acquisition_scale(t.proven_us, x.t_us) * nis.sqrt(),
+                sigma_scale: nis.map(f64::sqrt)
+                    * (scale * self.acquisition_scale(t.proven_us, x.t_us)),
             };
         }
         // A new track, or the trusted one back from a gap: it must be where the drone can be.
@@ -347,32 +348,29 @@ impl IntegrityGate {
             },
             last_accepted_us: x.t_us,
             proven_us: x.t_us,
-            nis: 1.0,
+            nis: Vector3::repeat(1.0),
             nis_us: x.t_us,
         });
         Verdict::Accept {
-            sigma_scale: scale * self.s.acquire_sigma_scale,
+            sigma_scale: Vector3::repeat(scale * self.s.acquire_sigma_scale),
         }
     }
 
-    /// Fold `x`'s innovation against `p` into the trusted track's average; returns the
-    /// average (at least 1).
-    fn note_innovation(&mut self, p: &Prediction, x: &GateInput) -> f64 {
+    /// Fold `x`'s innovation against `p` into the trusted track's per-axis average;
+    /// returns the average (each axis at least 1).
+    fn note_innovation(&mut self, p: &Prediction, x: &GateInput) -> Vector3<f64> {
         let Some(t) = self.trusted.as_mut() else {
-            return 1.0;
+            return Vector3::repeat(1.0);
         };
-        let z2: f64 = (0..3)
-            .map(|k| {
-                let d = x.position[k] - p.position[k];
-                d * d / (x.sigma_m[k].powi(2) + p.sigma_m[k].powi(2)).max(1e-12)
-            })
-            .sum::<f64>()
-            / 3.0;
+        let z2 = Vector3::from_fn(|k, _| {
+            let d = x.position[k] - p.position[k];
+            (d * d / (x.sigma_m[k].powi(2) + p.sigma_m[k].powi(2)).max(1e-12)).min(INNOVATION_CAP)
+        });
         let dt = ((x.t_us - t.nis_us) as f64 * 1e-6).max(0.0);
         let w = 1.0 - (-dt / INNOVATION_WINDOW_S).exp();
-        t.nis += w * (z2.min(INNOVATION_CAP) - t.nis);
+        t.nis += (z2 - t.nis) * w;
         t.nis_us = x.t_us;
-        t.nis.max(1.0)
+        t.nis.map(|v| v.max(1.0))
     }
 
     fn acquisition_scale(&self, proven_us: i64, t_us: i64) -> f64 {
@@ -394,3 +392,7 @@ impl IntegrityGate {
         }
     }
 }
+
+#[cfg(test)]
+#[path = "gate_tests.rs"]
+mod tests;

@@ -1,6 +1,7 @@
 //! Tests of the tracker (phases and primary rules).
 
 use super::*;
+use crate::tracking::prior::ImagePrior;
 
 fn blob(u: f64, v: f64, area: f64) -> Blob {
     let side = area.sqrt().ceil() as i32;
@@ -305,4 +306,130 @@ fn protect_region_covers_the_next_position() {
         "{r:?} {next:?}"
     );
     assert!(r.y as f64 <= next.y as f64 && (r.y + r.h) as f64 >= (next.y + next.h) as f64);
+}
+
+/// A prior at (u, v) expecting `area`, `radius` px.
+fn prior_at(t_us: i64, u: f64, v: f64, area: f64, radius: f64) -> ImagePrior {
+    ImagePrior {
+        t_us,
+        u,
+        v,
+        radius_px: radius,
+        ln_area: Some((area.ln(), 0.1)),
+        span_px: area.sqrt(),
+    }
+}
+
+#[test]
+fn a_still_drone_at_a_sharp_prior_becomes_primary_without_moving() {
+    let s = TrackingSettings::default();
+    let hover = |k: i64| blob(600.0 + 0.2 * ((k as f64) * 0.9).sin(), 400.0, 400.0);
+    let run = |with_prior: bool| {
+        let mut tr = Tracker::new(&s);
+        let mut first = None;
+        for k in 0..60 {
+            let p = prior_at(k * DT, 600.0, 400.0, 400.0, 20.0);
+            let o = tr.update_with(k * DT, k as u64, &[hover(k)], with_prior.then_some(&p));
+            if o.is_some() && first.is_none() {
+                first = Some(k);
+            }
+        }
+        first
+    };
+    assert_eq!(run(true), Some(s.primary_min_hits as i64 - 1));
+    // Counter-check: without knowing where the drone is, a still blob is a ghost or a tree.
+    assert_eq!(run(false), None);
+}
+
+#[test]
+fn a_swaying_blob_at_a_vague_prior_is_not_taken_for_the_drone() {
+    let s = TrackingSettings::default();
+    // Foliage at the tree line: sways ±3 px in place, steady area.
+    let crown = |k: i64| blob(640.0 + 3.0 * ((k as f64) * 0.5).sin(), 420.0, 300.0);
+    let run = |radius: f64| {
+        let mut tr = Tracker::new(&s);
+        let mut rows = 0;
+        for k in 0..100 {
+            let p = prior_at(k * DT, 600.0, 400.0, 300.0, radius);
+            rows += tr
+                .update_with(k * DT, k as u64, &[crown(k)], Some(&p))
+                .is_some() as u32;
+        }
+        rows
+    };
+    // The drone unseen for seconds: the prior spans hundreds of pixels.
+    assert_eq!(run(400.0), 0);
+    // Counter-check: were the prior sharp and the crown inside it, stillness would not bar
+    // it (that is the hover rule) — the vague prior's demand for motion is what bites.
+    assert!(run(40.0) > 50);
+}
+
+#[test]
+fn a_primary_a_sharp_prior_places_elsewhere_reports_nothing_and_is_dropped() {
+    let s = TrackingSettings::default();
+    let mut tr = Tracker::new(&s);
+    for k in 0..30 {
+        let d = drone_at(k);
+        let p = prior_at(k * DT, d.u, d.v, 400.0, 15.0);
+        tr.update_with(k * DT, k as u64, &[d], Some(&p));
+    }
+    let id = tr.primary().unwrap().id;
+    // The drone's blob vanishes and its track takes a blob right next to where it expected
+    // it (a bird, a tree edge) while the prior, from GNSS, puts the drone 60 px away.
+    let mut reported = 0;
+    for k in 30..40 {
+        let d = drone_at(k);
+        let beside = blob(d.u, d.v + 1.5, 400.0);
+        let p = prior_at(k * DT, d.u, d.v - 60.0, 400.0, 15.0);
+        reported += tr
+            .update_with(k * DT, k as u64, &[beside], Some(&p))
+            .is_some() as u32;
+    }
+    assert_eq!(reported, 0);
+    assert!(tr.primary().is_none_or(|t| t.id != id));
+    // Counter-check: without the prior the same track reports the blob beside the drone.
+    let mut tr = Tracker::new(&s);
+    for k in 0..30 {
+        tr.update(k * DT, k as u64, &[drone_at(k)]);
+    }
+    let mut reported = 0;
+    for k in 30..40 {
+        let d = drone_at(k);
+        reported += tr
+            .update(k * DT, k as u64, &[blob(d.u, d.v + 1.5, 400.0)])
+            .is_some() as u32;
+    }
+    assert!(reported > 5);
+}
+
+#[test]
+fn a_bird_crossing_next_to_the_drone_never_takes_the_primary_with_a_prior() {
+    let s = TrackingSettings::default();
+    let mut tr = Tracker::new(&s);
+    for k in 0..30 {
+        let d = drone_at(k);
+        let p = prior_at(k * DT, d.u, d.v, 400.0, 15.0);
+        tr.update_with(k * DT, k as u64, &[d], Some(&p));
+    }
+    let id = tr.primary().unwrap().id;
+    // A steadily gliding bird (no wing flicker) of the drone's size 40 px above it, crossing
+    // at 12 px/frame; the drone is hidden behind a post for 30 frames meanwhile.
+    for k in 30..90 {
+        let d = drone_at(k);
+        let bird = blob(d.u - 300.0 + 12.0 * (k - 30) as f64, d.v - 40.0, 400.0);
+        let mut blobs = vec![bird];
+        if !(40..70).contains(&k) {
+            blobs.push(d);
+        }
+        let p = prior_at(k * DT, d.u, d.v, 400.0, 15.0);
+        if let Some(o) = tr.update_with(k * DT, k as u64, &blobs, Some(&p)) {
+            assert!(
+                (o.v - d.v).abs() < 1e-6,
+                "frame {k}: reported the bird {o:?}"
+            );
+        }
+        assert!(tr
+            .primary()
+            .is_none_or(|t| t.id == id || (t.kf.position().y - d.v).abs() < 5.0));
+    }
 }

@@ -224,13 +224,18 @@ impl Background {
 
     /// Fill the reference under `r` (full-resolution pixels) from its surroundings, at both
     /// scales (see [`super::reseed`]): for a drone the start-up median took in because it
-    /// held still in every sampled frame. Returns false, changing nothing, where the
-    /// surroundings are textured (an interpolation there would be a ghost) or `r` leaves
-    /// no room for a ring inside the image.
-    pub fn reseed(&mut self, r: PixelRect) -> opencv::Result<bool> {
+    /// held still in every sampled frame. Returns `None` while the reference is still being
+    /// built, `Some(false)`, changing nothing, where the surroundings are textured (an
+    /// interpolation there would be a ghost) or `r` leaves no room for a ring inside the
+    /// image.
+    pub fn reseed(&mut self, r: PixelRect) -> opencv::Result<Option<bool>> {
         if self.booting {
-            return Ok(false);
+            return Ok(None);
         }
+        self.reseed_ready(r).map(Some)
+    }
+
+    fn reseed_ready(&mut self, r: PixelRect) -> opencv::Result<bool> {
         let (w, h) = (self.full_u8.cols() as usize, self.full_u8.rows() as usize);
         let Some(p) = Patch::clipped(r.x, r.y, r.w, r.h, w, h) else {
             return Ok(false);

@@ -167,12 +167,12 @@ impl Detector {
     }
 
     /// Fill the background reference under `r` from its surroundings (a still drone taken
-    /// into it at start-up); false when it cannot be done there (textured surroundings, not
-    /// started yet).
-    pub fn reseed(&mut self, r: PixelRect) -> Result<bool> {
+    /// into it at start-up): `None` before the reference exists, `Some(false)` where it
+    /// cannot be done (textured surroundings).
+    pub fn reseed(&mut self, r: PixelRect) -> Result<Option<bool>> {
         match self.background.as_mut() {
             Some(bg) => bg.reseed(r).map_err(cv),
-            None => Ok(false),
+            None => Ok(None),
         }
     }
 

@@ -59,7 +59,7 @@ impl VisionPipeline {
         };
         let occupied = self.tracker.tracks().iter().any(|t| {
             let q = t.kf.position();
-            p.distance(q.x, q.y) * p.radius_px.max(1.0) <= p.radius_px + t.size_px()
+            (q.x - p.u).hypot(q.y - p.v) <= p.radius_px + t.size_px()
         });
         if occupied {
             self.prior_empty_since = None;
@@ -70,13 +70,17 @@ impl VisionPipeline {
             .last_reseed_us
             .is_none_or(|l| t_us - l >= RESEED_INTERVAL_US);
         if t_us - since >= RESEED_AFTER_US && due {
-            if let Some(det) = self.detector.as_mut() {
-                if det.reseed(p.region())? {
-                    self.reseeds += 1;
-                    tracing::debug!("background refilled where the drone is expected");
-                }
+            let done = match self.detector.as_mut() {
+                Some(det) => det.reseed(p.region())?,
+                None => None,
+            };
+            if done == Some(true) {
+                self.reseeds += 1;
+                tracing::debug!("background refilled where the drone is expected");
             }
-            self.last_reseed_us = Some(t_us);
+            if done.is_some() {
+                self.last_reseed_us = Some(t_us);
+            }
         }
         Ok(())
     }
@@ -135,6 +139,7 @@ mod tests {
     use super::*;
     use crate::sim::score::{Detection, VisionScore};
     use crate::sim::{SensorSpec, SimSource, TestFlight, TestFlightSpec};
+    use crate::vision::Detector;
     use crate::vision::FrameSource;
 
     #[test]
@@ -174,5 +179,90 @@ mod tests {
         assert!(s.coverage >= 0.95 && s.off_drone == 0, "{s:?}");
         assert!(s.centroid_median_px < 0.3 && s.area_median < 0.1, "{s:?}");
         assert_eq!(pipe.tracker_stats().primaries, 1);
+    }
+
+    /// A 480×360 frame: a sky gradient (× `gain`) with a dark quadcopter-sized disc of
+    /// radius 6 px at (u, v), seeded noise.
+    fn sky_frame(k: u64, u: f64, v: f64, gain: f32, rng: &mut rand_chacha::ChaCha8Rng) -> Frame {
+        use crate::sim::raster::{rasterize, Shape};
+        use opencv::core::{Mat, Scalar, CV_8UC1};
+        use opencv::prelude::*;
+        use rand_distr::{Distribution, Normal};
+        let (w, h) = (480u32, 360u32);
+        let cov = rasterize(&[Shape::disc(nalgebra::Vector2::new(u, v), 6.0)], w, h, 8);
+        let noise = Normal::new(0.0f32, 2.0).unwrap();
+        let mut m =
+            Mat::new_rows_cols_with_default(h as i32, w as i32, CV_8UC1, Scalar::all(0.0)).unwrap();
+        let buf = m.data_bytes_mut().unwrap();
+        for y in 0..h as i32 {
+            for x in 0..w as i32 {
+                let sky = (170.0 + 40.0 * y as f32 / h as f32) * gain;
+                let a = cov.at(x, y);
+                let val = sky * (1.0 - a) + 45.0 * a + noise.sample(rng);
+                buf[(y as u32 * w + x as u32) as usize] = val.round().clamp(0.0, 255.0) as u8;
+            }
+        }
+        Frame::new(k as i64 * 40_000, k, m).unwrap()
+    }
+
+    #[test]
+    fn a_drone_hovering_since_start_up_is_found_where_the_prior_says() {
+        use rand::SeedableRng;
+        let run = |with_prior: bool| {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+            let mut pipe =
+                VisionPipeline::new(&VisionSettings::default(), &TrackingSettings::default());
+            let mut first = None;
+            for k in 0..120u64 {
+                let f = sky_frame(k, 240.3, 150.7, 1.0, &mut rng);
+                let prior = ImagePrior {
+                    t_us: f.t_us,
+                    u: 240.0,
+                    v: 151.0,
+                    radius_px: 8.0,
+                    ln_area: Some(((std::f64::consts::PI * 36.0).ln(), 0.15)),
+                    span_px: 12.0,
+                };
+                let o = pipe.process_with(&f, with_prior.then_some(&prior)).unwrap();
+                if let (Some(o), None) = (o, first) {
+                    assert!(
+                        (o.u - 240.3).abs() < 1.0 && (o.v - 150.7).abs() < 1.0,
+                        "{o:?}"
+                    );
+                    first = Some(k);
+                }
+            }
+            (first, pipe.reseeds())
+        };
+        let (first, reseeds) = run(true);
+        assert!(reseeds >= 1);
+        // Start-up median (18 frames), half a second empty, then 10 hits.
+        assert!(first.is_some_and(|k| k < 70), "{first:?}");
+        // Counter-check: without the prior the still drone stays in the background.
+        assert_eq!(run(false), (None, 0));
+    }
+
+    #[test]
+    fn the_reference_follows_an_exposure_step_at_once() {
+        use opencv::prelude::*;
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
+        let mut det = Detector::new(&VisionSettings::default(), 480, 360).unwrap();
+        for k in 0..40u64 {
+            let u = 100.0 + 3.0 * k as f64;
+            det.detect(&sky_frame(k, u, 150.0, 1.0, &mut rng), &[])
+                .unwrap();
+        }
+        // The camera re-exposes: −15 % on every pixel.
+        let step = det
+            .detect(&sky_frame(40, 220.0, 150.0, 0.85, &mut rng), &[])
+            .unwrap();
+        assert_eq!(step.len(), 1, "{step:?}");
+        assert!((step[0].u - 220.0).abs() < 1.0);
+        // The reference is at the new exposure already (sky at row 300: (170 + 33.3)·0.85),
+        // not 30 grey levels behind it for the seconds a running mean needs.
+        let bg = det.background().unwrap();
+        let at = *bg.at_2d::<u8>(300, 400).unwrap() as f64;
+        assert!((at - 203.3 * 0.85).abs() < 3.0, "{at}");
     }
 }
