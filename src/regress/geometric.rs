@@ -37,6 +37,11 @@ pub enum CalibrationError {
     #[error("the fitted camera puts most training positions behind it")]
     Behind,
     #[error(
+        "the pixel or position values are too extreme to calibrate a camera from (check the \
+         u, v and n, e, d columns)"
+    )]
+    Degenerate,
+    #[error(
         "the labelled positions barely move ({0:.2} m across): fly the training pattern over \
          the site"
     )]
@@ -124,6 +129,11 @@ pub fn calibrate_with(
     let n = uv.len();
     if n < 12 {
         return Err(CalibrationError::TooFew(n));
+    }
+    // Non-finite values would never let the eigen-solver below converge.
+    let finite = |v: &[f64]| v.iter().all(|x| x.is_finite() && x.abs() < 1e12);
+    if !(uv.iter().all(|p| finite(p.as_slice())) && xyz.iter().all(|p| finite(p.as_slice()))) {
+        return Err(CalibrationError::Degenerate);
     }
     let [thin, middle, _] = spreads(xyz);
     if middle < 1.0 {
@@ -256,7 +266,9 @@ pub fn calibrate_with(
 
     // Back to pixels and site NED.
     let pn = Matrix3x4::from_row_slice(p.as_slice());
-    let img_inv = norm.img.try_inverse().expect("normaliser is invertible");
+    // Finite, bounded pixels (the features reader checks them) always give an invertible
+    // normaliser; anything else is reported, not a panic.
+    let img_inv = norm.img.try_inverse().ok_or(CalibrationError::Degenerate)?;
     let mut pm: Matrix3x4<f64> = img_inv * pn * norm.world;
     let mut m = pm.fixed_view::<3, 3>(0, 0).into_owned();
     if m.determinant() < 0.0 {
@@ -386,5 +398,35 @@ mod tests {
             calibrate(&uv, &xyz, 0, 0),
             Err(CalibrationError::Planar(_))
         ));
+    }
+
+    #[test]
+    fn extreme_or_non_finite_values_are_an_error_not_a_panic_or_a_hang() {
+        // Issue 15: one u = 1e300 made the normaliser singular and `calibrate` panicked; a NaN
+        // never lets the eigen-solver converge.
+        let cam = crate::synth::framing_camera(
+            crate::synth::paper_camera_position(),
+            crate::synth::paper_bounds(),
+        );
+        let xyz: Vec<Vector3<f64>> = (0..30)
+            .map(|i| {
+                let t = i as f64;
+                Vector3::new(10.0 + 3.0 * t, 80.0 - 2.0 * t, -12.0 - (t % 7.0))
+            })
+            .collect();
+        let mut uv: Vec<Vector2<f64>> = xyz
+            .iter()
+            .map(|x| {
+                let p = cam.project(x).unwrap();
+                Vector2::new(p.u, p.v)
+            })
+            .collect();
+        uv[5].x = 1e300;
+        assert_eq!(
+            calibrate(&uv, &xyz, 1440, 1080).unwrap_err(),
+            CalibrationError::Degenerate
+        );
+        uv[5].x = f64::NAN;
+        assert!(calibrate(&uv, &xyz, 1440, 1080).is_err());
     }
 }

@@ -49,7 +49,7 @@ impl KernelModel {
         seed: u64,
         obs: &[Observation],
         labels: &[Vector3<f64>],
-    ) -> Self {
+    ) -> crate::Result<Self> {
         let p = features.len();
         let n = obs.len();
         let mut mean = vec![0.0; p];
@@ -123,9 +123,24 @@ impl KernelModel {
         for j in 0..dims {
             gram[(j, j)] += lambda;
         }
-        let chol = gram
-            .cholesky()
-            .expect("a ridge-regularised Gram matrix is positive definite");
+        // λ > 0 makes the Gram matrix positive definite in exact arithmetic; a configured
+        // λ = 0 or rounding on a degenerate expansion may not: add jitter before giving up.
+        let mean_diag = (0..dims).map(|j| gram[(j, j)]).sum::<f64>() / dims.max(1) as f64;
+        let chol = [0.0, 1e-9, 1e-6, 1e-3]
+            .iter()
+            .find_map(|&jitter| {
+                let mut g = gram.clone();
+                for j in 0..dims {
+                    g[(j, j)] += jitter * mean_diag.max(1e-12);
+                }
+                g.cholesky()
+            })
+            .ok_or_else(|| {
+                crate::Error::bad_input(
+                    "training data",
+                    "kernel: the ridge system is singular even with jitter (degenerate or non-finite features)",
+                )
+            })?;
         for k in 0..3 {
             let y = DVector::from_iterator(n, labels.iter().map(|l| l[k]));
             let ymean = y.mean();
@@ -136,7 +151,7 @@ impl KernelModel {
             model.intercept[k] = ymean - zb;
             model.beta[k] = beta.iter().copied().collect();
         }
-        model
+        Ok(model)
     }
 
     fn expand(&self, o: &Observation, out: &mut [f64]) {
@@ -196,7 +211,7 @@ mod tests {
             kernel_scale: crate::config::AutoOr::Auto,
             ..KernelSettings::default()
         };
-        let m = KernelModel::fit(&s, &super::super::PAPER_FEATURES, 3, &obs, &labels);
+        let m = KernelModel::fit(&s, &super::super::PAPER_FEATURES, 3, &obs, &labels).unwrap();
         let err: f64 = obs
             .iter()
             .map(|o| (m.predict(o) - f(o)).norm())

@@ -17,6 +17,7 @@ pub mod settings;
 pub mod sigma;
 pub mod split;
 pub mod svr;
+pub mod validate;
 
 use nalgebra::{Vector2, Vector3};
 use serde::{Deserialize, Serialize};
@@ -270,7 +271,7 @@ fn fit_point(
             seed,
             data.obs,
             data.labels,
-        )),
+        )?),
         RegressorKind::Svr => PointModel::Svr(svr::SvrModel::fit(
             &reg.svr,
             features,

@@ -3,7 +3,9 @@
 //! validation metrics it was accepted with.
 //!
 //! A file of another `format_version` or with a feature list this build does not know is
-//! refused with a one-line error naming the file and the field.
+//! refused with a one-line error naming the file and the field, and so is one whose values
+//! could not be used safely (a tree that loops, a degenerate camera, a negative σ, an origin
+//! off the globe: [`ModelFile::check`]).
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -132,6 +134,40 @@ impl ModelFile {
                 "field `regressor`: does not match the fitted model",
             ));
         }
+        file.check().map_err(|msg| Error::bad_input(path, msg))?;
         Ok(file)
+    }
+
+    /// Everything the file feeds into arithmetic (see [`super::validate`]): the image size,
+    /// the site origin (latitude within ±90°, longitude within ±180°, altitude −1000..20000
+    /// m, as `train --origin` takes it) and the fitted model itself.
+    pub fn check(&self) -> std::result::Result<(), super::validate::Invalid> {
+        let ImageSize { width, height } = self.image;
+        if !(16..=16384).contains(&width) || !(16..=16384).contains(&height) {
+            return Err(format!(
+                "field `image`: {width}x{height} px is outside 16..16384 pixels"
+            ));
+        }
+        if let Some(o) = &self.origin {
+            if !(o.lat_deg.is_finite() && (-90.0..=90.0).contains(&o.lat_deg)) {
+                return Err(format!(
+                    "field `origin.lat_deg`: latitude {} is outside [-90, 90] degrees",
+                    o.lat_deg
+                ));
+            }
+            if !(o.lon_deg.is_finite() && (-180.0..=180.0).contains(&o.lon_deg)) {
+                return Err(format!(
+                    "field `origin.lon_deg`: longitude {} is outside [-180, 180] degrees",
+                    o.lon_deg
+                ));
+            }
+            if !(o.alt_m.is_finite() && (-1000.0..=20000.0).contains(&o.alt_m)) {
+                return Err(format!(
+                    "field `origin.alt_m`: altitude {} m is outside [-1000, 20000] m",
+                    o.alt_m
+                ));
+            }
+        }
+        super::validate::check_model("model", &self.model, (width, height))
     }
 }

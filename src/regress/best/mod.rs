@@ -151,6 +151,24 @@ fn residual_params(s: &BestSettings) -> GbdtParams {
 }
 
 impl BestModel {
+    /// Number of inputs the residual correction reads for a model on `features`: 8, plus one
+    /// per bounding-box cue (width, height) among them.
+    pub fn residual_inputs(features: &[FeatureName]) -> usize {
+        8 + [FeatureName::W, FeatureName::H]
+            .iter()
+            .filter(|f| features.contains(f))
+            .count()
+    }
+
+    /// K⁻¹ of the camera. A model is checked at load ([`super::validate`]) and a calibration
+    /// result before use, so K is invertible; a singular one would give NaN rays, not a panic.
+    fn kinv(&self) -> nalgebra::Matrix3<f64> {
+        self.camera
+            .k
+            .try_inverse()
+            .unwrap_or_else(|| nalgebra::Matrix3::repeat(f64::NAN))
+    }
+
     /// Mean over the axes of the geometry-only MAD on `h` (m).
     fn holdout_mad(&self, h: &TrainData) -> f64 {
         let mut err = [Vec::new(), Vec::new(), Vec::new()];
@@ -275,11 +293,19 @@ impl BestModel {
         fit: &CameraFit,
     ) -> Result<Self> {
         let camera = fit.camera.clone();
+        super::validate::check_camera("camera", &camera).map_err(|e| {
+            Error::bad_input(
+                "training data",
+                format!("best: the self-calibrated camera is unusable ({e})"),
+            )
+        })?;
         let f = (camera.fx() * camera.fy()).sqrt();
-        let kinv = camera
-            .k
-            .try_inverse()
-            .expect("calibrated intrinsics are invertible");
+        let Some(kinv) = camera.k.try_inverse() else {
+            return Err(Error::bad_input(
+                "training data",
+                "best: the self-calibrated camera has singular intrinsics",
+            ));
+        };
         let rays: Vec<Ray> = data
             .obs
             .iter()
@@ -361,10 +387,7 @@ impl BestModel {
     /// Geometry + prior estimate, before the residual correction.
     fn predict_geometry(&self, o: &Observation) -> GeoPrediction {
         let cam = &self.camera;
-        let kinv = cam
-            .k
-            .try_inverse()
-            .expect("calibrated intrinsics are invertible");
+        let kinv = self.kinv();
         let r = ray(cam, &kinv, o.u, o.v, o.att.as_ref());
         let set = self.cue_set(o);
         let (est, sd, present) = cue_estimates(set, &r, o);
@@ -423,11 +446,7 @@ impl BestModel {
     /// Diagnostics: each cue's range estimate (ln metres, σ) for area, width, height (None
     /// where the cue is unused or unmeasured), and the fused one.
     pub fn range_cues(&self, o: &Observation) -> RangeCues {
-        let kinv = self
-            .camera
-            .k
-            .try_inverse()
-            .expect("calibrated intrinsics are invertible");
+        let kinv = self.kinv();
         let r = ray(&self.camera, &kinv, o.u, o.v, o.att.as_ref());
         let set = self.cue_set(o);
         let (est, sd, present) = cue_estimates(set, &r, o);
