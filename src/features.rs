@@ -1,7 +1,10 @@
 //! Features CSV (DESIGN.md §4): one row per frame with a tracked blob, optionally labelled.
 //!
 //! Columns are matched by name; unknown columns are ignored; a missing required column, an
-//! empty or non-finite cell is an error naming the file, the line and the column.
+//! empty or non-finite cell, or a value outside its physical range ([`LIMITS`]: a pixel a
+//! million pixels off the image, a label farther than 10 000 km, an angle beyond a turn) is
+//! an error naming the file, the line and the column — such a value would only overflow the
+//! arithmetic downstream.
 //! `t` (s), `frame`, `u`, `v` (px, origin top-left, u right, v down), `area` (px²), optional
 //! `w`, `h` (bounding box, px), `track`, and labels `n`, `e`, `d` (m, site NED).
 
@@ -91,13 +94,104 @@ impl FeatureTable {
 
 const REQUIRED: [&str; 5] = ["t", "frame", "u", "v", "area"];
 
+/// Accepted range of each numeric column (inclusive; `area` must also be positive):
+/// `t` ±1e10 s (UNIX seconds up to the year 2286), `u`, `v`, `w`, `h` ±1e6 px (w, h not
+/// negative), `area` up to 1e12 px², labels `n`, `e`, `d` ±1e7 m, attitude ±2π rad.
+pub const LIMITS: [(&str, f64, f64); 12] = [
+    ("t", -1e10, 1e10),
+    ("u", -1e6, 1e6),
+    ("v", -1e6, 1e6),
+    ("area", 0.0, 1e12),
+    ("w", 0.0, 1e6),
+    ("h", 0.0, 1e6),
+    ("n", -1e7, 1e7),
+    ("e", -1e7, 1e7),
+    ("d", -1e7, 1e7),
+    ("roll", -std::f64::consts::TAU, std::f64::consts::TAU),
+    ("pitch", -std::f64::consts::TAU, std::f64::consts::TAU),
+    ("yaw", -std::f64::consts::TAU, std::f64::consts::TAU),
+];
+
+fn limits(name: &str) -> Option<(f64, f64)> {
+    LIMITS
+        .iter()
+        .find(|(n, _, _)| *n == name)
+        .map(|&(_, lo, hi)| (lo, hi))
+}
+
 /// Read a features CSV. With `require_labels`, missing `n`/`e`/`d` columns are an error.
 pub fn read_features(path: &Path, require_labels: bool) -> Result<FeatureTable> {
-    let file = File::open(path).map_err(|e| Error::io(path, "open", e))?;
+    let data = std::fs::read(path).map_err(|e| Error::io(path, "open", e))?;
+    parse_features(&data, path, require_labels)
+}
+
+/// 1-based line numbers of byte offsets in `data`, whatever its line ends (the csv crate's
+/// own count is one short after a `\r\n`: it sees the `\n` as the start of the next record).
+struct Lines<'a> {
+    data: &'a [u8],
+    newlines: Vec<u64>,
+}
+
+impl<'a> Lines<'a> {
+    fn new(data: &'a [u8]) -> Self {
+        let newlines = data
+            .iter()
+            .enumerate()
+            .filter(|(_, &b)| b == b'\n')
+            .map(|(i, _)| i as u64)
+            .collect();
+        Lines { data, newlines }
+    }
+
+    /// The line a record starting at `byte` is on (a leading `\r`/`\n` belongs to the
+    /// previous line's end).
+    fn of(&self, mut byte: u64) -> u64 {
+        while matches!(self.data.get(byte as usize), Some(b'\r' | b'\n')) {
+            byte += 1;
+        }
+        1 + self.newlines.partition_point(|&n| n < byte) as u64
+    }
+}
+
+/// A features file whose last line was cut off mid-write: the line's number and its bytes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TornLine {
+    /// 1-based line number in the file.
+    pub line: u64,
+    /// Bytes of the partial line.
+    pub bytes: usize,
+}
+
+/// Read a features CSV written by [`FeatureWriter`] (a `collect` session): the writer ends
+/// every row with a newline, so a last line without one was cut off when the process died
+/// (by design: rows are flushed as they come). That line is left out and returned, whether
+/// or not what remains of it happens to parse; everything else is read as
+/// [`read_features`] reads it.
+pub fn read_session_features(path: &Path) -> Result<(FeatureTable, Option<TornLine>)> {
+    let mut data = std::fs::read(path).map_err(|e| Error::io(path, "read", e))?;
+    let mut torn = None;
+    if data.last().is_some_and(|&b| b != b'\n') {
+        let keep = data.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+        let line = 1 + data[..keep].iter().filter(|&&b| b == b'\n').count() as u64;
+        // A header cut short is no session file at all: leave it to the parser to say so.
+        if keep > 0 {
+            torn = Some(TornLine {
+                line,
+                bytes: data.len() - keep,
+            });
+            data.truncate(keep);
+        }
+    }
+    let table = parse_features(&data, path, false)?;
+    Ok((table, torn))
+}
+
+fn parse_features(data: &[u8], path: &Path, require_labels: bool) -> Result<FeatureTable> {
+    let lines = Lines::new(data);
     let mut rdr = csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
         .flexible(false)
-        .from_reader(std::io::BufReader::new(file));
+        .from_reader(data);
     let headers = rdr
         .headers()
         .map_err(|e| Error::bad_input(path, format!("header: {e}")))?
@@ -147,11 +241,14 @@ pub fn read_features(path: &Path, require_labels: bool) -> Result<FeatureTable> 
             Ok(false) => break,
             Ok(true) => {}
             Err(e) => {
-                let at = e.position().map(|p| p.line()).unwrap_or(line + 1);
+                let at = e.position().map(|p| lines.of(p.byte())).unwrap_or(line + 1);
                 return Err(Error::bad_input(path, format!("line {at}: {e}")));
             }
         }
-        line = record.position().map(|p| p.line()).unwrap_or(line + 1);
+        line = record
+            .position()
+            .map(|p| lines.of(p.byte()))
+            .unwrap_or(line + 1);
         let cell =
             |c: usize, name: &str| -> Result<f64> { parse_cell(path, line, name, &record, c) };
         let opt = |c: Option<usize>, name: &str| -> Result<Option<f64>> {
@@ -162,7 +259,7 @@ pub fn read_features(path: &Path, require_labels: bool) -> Result<FeatureTable> 
         };
         let t = cell(idx[0], "t")?;
         let frame = cell(idx[1], "frame")?;
-        if frame < 0.0 || frame.fract() != 0.0 {
+        if frame < 0.0 || frame.fract() != 0.0 || frame > 9.0e15 {
             return Err(Error::bad_input(
                 path,
                 format!("line {line}, column `frame`: not a frame index: {frame}"),
@@ -210,7 +307,15 @@ pub fn read_features(path: &Path, require_labels: bool) -> Result<FeatureTable> 
                     }
                 },
             },
-            track: opt(ctrack, "track")?.map(|x| x as u64),
+            track: match opt(ctrack, "track")? {
+                Some(x) if x < 0.0 || x.fract() != 0.0 || x > 9.0e15 => {
+                    return Err(Error::bad_input(
+                        path,
+                        format!("line {line}, column `track`: not a track id: {x}"),
+                    ))
+                }
+                x => x.map(|x| x as u64),
+            },
             ned,
         });
     }
@@ -240,7 +345,13 @@ fn parse_cell(
         ));
     }
     match raw.parse::<f64>() {
-        Ok(x) if x.is_finite() => Ok(x),
+        Ok(x) if x.is_finite() => match limits(name) {
+            Some((lo, hi)) if !(lo..=hi).contains(&x) => Err(Error::bad_input(
+                path,
+                format!("line {line}, column `{name}`: {raw} is outside [{lo:e}, {hi:e}]"),
+            )),
+            _ => Ok(x),
+        },
         Ok(_) => Err(Error::bad_input(
             path,
             format!("line {line}, column `{name}`: not a finite number: {raw:?}"),
@@ -381,130 +492,5 @@ pub fn write_features(path: &Path, table: &FeatureTable) -> Result<()> {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn write(text: &str) -> (tempfile::TempDir, PathBuf) {
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("f.csv");
-        std::fs::write(&p, text).unwrap();
-        (dir, p)
-    }
-
-    #[test]
-    fn round_trip_keeps_every_value() {
-        let table = FeatureTable {
-            rows: vec![FeatureRow {
-                t: 0.04,
-                frame: 1,
-                obs: Observation {
-                    u: 100.125,
-                    v: 200.0 / 3.0,
-                    area: 51.7,
-                    w: Some(8.0),
-                    h: Some(7.0),
-                    att: None,
-                },
-                track: Some(3),
-                ned: Some(Vector3::new(1.0 / 3.0, -2.5, -12.0)),
-            }],
-            has_bbox: true,
-            labelled: true,
-        };
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("x.csv");
-        write_features(&p, &table).unwrap();
-        let back = read_features(&p, true).unwrap();
-        assert_eq!(back.rows, table.rows);
-        assert!(back.has_bbox && back.labelled);
-    }
-
-    #[test]
-    fn attitude_columns_round_trip_and_rows_without_one_stay_without() {
-        let row = |t: f64, att: Option<Attitude>| FeatureRow {
-            t,
-            frame: (t * 25.0) as u64,
-            obs: Observation {
-                u: 10.0,
-                v: 20.0,
-                area: 30.0,
-                w: Some(5.0),
-                h: Some(4.0),
-                att,
-            },
-            track: Some(1),
-            ned: Some(Vector3::new(1.0, 2.0, -3.0)),
-        };
-        let att = Attitude {
-            roll: 0.01,
-            pitch: -0.2 / 3.0,
-            yaw: -3.1,
-        };
-        let table = FeatureTable {
-            rows: vec![row(0.0, Some(att)), row(0.04, None)],
-            has_bbox: true,
-            labelled: true,
-        };
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("a.csv");
-        write_features(&p, &table).unwrap();
-        let text = std::fs::read_to_string(&p).unwrap();
-        assert!(text.starts_with("t,frame,u,v,area,w,h,track,n,e,d,roll,pitch,yaw\n"));
-        assert_eq!(read_features(&p, true).unwrap().rows, table.rows);
-
-        let (_d, p) = write("t,frame,u,v,area,roll,yaw\n0,0,1,2,3,0,0\n");
-        let e = read_features(&p, false).unwrap_err().to_string();
-        assert!(e.contains("roll, pitch, yaw"), "{e}");
-
-        let (_d, p) = write("t,frame,u,v,area,roll,pitch,yaw\n0,0,1,2,3,0,,0\n");
-        let e = read_features(&p, false).unwrap_err().to_string();
-        assert!(
-            e.contains("f.csv") && e.contains("line 2: roll, pitch and yaw"),
-            "{e}"
-        );
-    }
-
-    #[test]
-    fn columns_by_name_unknown_ignored() {
-        let (_d, p) = write("area,extra,v,u,frame,t,d,e,n\n10,zz,2,3,4,0.5,-1,2,3\n");
-        let t = read_features(&p, true).unwrap();
-        let r = t.rows[0];
-        assert_eq!((r.obs.u, r.obs.v, r.obs.area, r.frame), (3.0, 2.0, 10.0, 4));
-        assert_eq!(r.ned.unwrap(), Vector3::new(3.0, 2.0, -1.0));
-        assert!(!t.has_bbox);
-    }
-
-    #[test]
-    fn errors_name_file_line_and_column() {
-        let (_d, p) = write("t,frame,u,v\n0,0,1,2\n");
-        let e = read_features(&p, false).unwrap_err().to_string();
-        assert!(
-            e.contains("f.csv") && e.contains("missing required column `area`"),
-            "{e}"
-        );
-
-        let (_d, p) = write("t,frame,u,v,area,n,e,d\n0,0,1,2,3,0,0,0\n0.04,1,1,x,3,0,0,0\n");
-        let e = read_features(&p, true).unwrap_err().to_string();
-        assert!(e.contains("line 3, column `v`: not a number"), "{e}");
-
-        let (_d, p) = write("t,frame,u,v,area,n,e,d\n0,0,1,2,NaN,0,0,0\n");
-        let e = read_features(&p, true).unwrap_err().to_string();
-        assert!(
-            e.contains("line 2, column `area`: not a finite number"),
-            "{e}"
-        );
-
-        let (_d, p) = write("t,frame,u,v,area\n0,0,1,2,3\n");
-        let e = read_features(&p, true).unwrap_err().to_string();
-        assert!(e.contains("missing label columns `n`, `e`, `d`"), "{e}");
-
-        let (_d, p) = write("t,frame,u,v,area,n,e,d\n");
-        let e = read_features(&p, true).unwrap_err().to_string();
-        assert!(e.ends_with("no data rows"), "{e}");
-
-        let (_d, p) = write("t,frame,u,v,area\n0,0,1,2\n");
-        let e = read_features(&p, false).unwrap_err();
-        assert_eq!(e.exit_code(), 2);
-        assert!(!e.to_string().contains('\n'));
-    }
-}
+#[path = "features_tests.rs"]
+mod tests;
