@@ -82,10 +82,11 @@ pub struct ReplayArgs {
     #[arg(long, value_name = "V")]
     pub video: PathBuf,
     /// UNIX time of the video's first frame, seconds.
-    #[arg(long, value_name = "UNIX_S")]
+    #[arg(long, value_name = "UNIX_S", value_parser = parse_unix_seconds)]
     pub video_start: Option<f64>,
-    /// Video time 0 is this many seconds after the log's first record (default 0).
-    #[arg(long, value_name = "S", allow_hyphen_values = true)]
+    /// The video's first frame is this many seconds after the log's first record (default 0;
+    /// the same meaning as in `train`).
+    #[arg(long, value_name = "S", allow_hyphen_values = true, value_parser = parse_seconds)]
     pub time_offset: Option<f64>,
     /// The model to run (train on a good-GNSS part of the same site).
     #[arg(long, value_name = "M.json")]
@@ -93,8 +94,8 @@ pub struct ReplayArgs {
     /// GNSS outage windows, seconds from the log's first record (A:B; repeatable).
     #[arg(long = "gnss-outage", value_name = "A:B")]
     pub gnss_outage: Vec<String>,
-    /// Playback speed (1 = as recorded).
-    #[arg(long, default_value_t = 1.0)]
+    /// Playback speed (1 = as recorded), in (0, 20].
+    #[arg(long, default_value_t = 1.0, value_parser = parse_speed)]
     pub speed: f64,
     /// Record everything that crossed the socket to this tlog.
     #[arg(long, value_name = "OUT.tlog")]
@@ -129,8 +130,8 @@ pub struct DetectArgs {
 
 #[derive(Debug, Args)]
 pub struct SynthArgs {
-    /// Number of samples.
-    #[arg(long, default_value_t = 100_000)]
+    /// Number of samples (1 to 2 000 000; the rows are held in memory, about 160 bytes each).
+    #[arg(long, default_value_t = 100_000, value_parser = parse_sample_count)]
     pub n: usize,
     /// Random seed.
     #[arg(long, default_value_t = 1)]
@@ -155,6 +156,7 @@ pub struct SynthArgs {
 
 #[derive(Debug, Args)]
 #[command(group(clap::ArgGroup::new("input").required(true).args(["features", "session", "video"])))]
+#[command(group(ArgGroup::new("timing").args(["video_start", "time_offset"])))]
 pub struct TrainArgs {
     /// Labelled features CSV.
     #[arg(long, value_name = "F.csv")]
@@ -169,18 +171,19 @@ pub struct TrainArgs {
     #[arg(long, value_name = "T", requires = "video")]
     pub tlog: Option<PathBuf>,
     /// UNIX time (s) at which the video's first frame was captured.
-    #[arg(long, value_name = "UNIX_S", requires = "video")]
+    #[arg(long, value_name = "UNIX_S", requires = "video", value_parser = parse_unix_seconds)]
     pub video_start: Option<f64>,
-    /// Seconds added to video times (after --video-start) to get log times.
-    #[arg(long, value_name = "S", requires = "video", allow_hyphen_values = true)]
+    /// The video's first frame was captured this many seconds after the log's first record
+    /// of the labelled vehicle (the same meaning as in `replay`).
+    #[arg(long, value_name = "S", requires = "video", allow_hyphen_values = true, value_parser = parse_seconds)]
     pub time_offset: Option<f64>,
     /// Estimate the video-to-log offset from the data (`auto`): the offset at which the image
     /// track and the telemetry trajectory agree on one camera. Searches ±`--align-window`
     /// around the given start/offset, or the whole log without one.
     #[arg(long, value_name = "auto", value_parser = ["auto"], requires = "video")]
     pub align: Option<String>,
-    /// Half-width of the --align search around a given start/offset, seconds.
-    #[arg(long, value_name = "S", default_value_t = 30.0, requires = "align")]
+    /// Half-width of the --align search around a given start/offset, seconds (0, 86400].
+    #[arg(long, value_name = "S", default_value_t = 30.0, requires = "align", value_parser = parse_positive_seconds)]
     pub align_window: f64,
     /// Vehicle system id whose telemetry labels the frames (default: the only vehicle).
     #[arg(long, value_name = "ID")]
@@ -270,8 +273,8 @@ pub struct RunArgs {
     /// Model file (default: config `bridge.model`).
     #[arg(long, value_name = "M.json")]
     pub model: Option<PathBuf>,
-    /// Playback speed of --video.
-    #[arg(long, default_value_t = 1.0, requires = "video")]
+    /// Playback speed of --video, in (0, 20].
+    #[arg(long, default_value_t = 1.0, requires = "video", value_parser = parse_speed)]
     pub speed: f64,
     /// Stop after this many frames.
     #[arg(long, value_name = "N")]
@@ -343,6 +346,69 @@ pub struct BenchRegressArgs {
     pub json: bool,
 }
 
+/// Most rows `synth` writes: 2 000 000 rows are about 320 MB in memory (the paper's protocol
+/// uses 100 000 per half).
+pub const MAX_SYNTH_ROWS: usize = 2_000_000;
+
+/// Parse a `synth --n` row count: 1 ..= [`MAX_SYNTH_ROWS`].
+pub fn parse_sample_count(s: &str) -> Result<usize, String> {
+    let n: usize = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?} is not a whole number"))?;
+    if !(1..=MAX_SYNTH_ROWS).contains(&n) {
+        return Err(format!(
+            "{n} rows: give 1 to {MAX_SYNTH_ROWS} (the rows are held in memory)"
+        ));
+    }
+    Ok(n)
+}
+
+/// Parse a playback speed: a finite factor in (0, 20].
+pub fn parse_speed(s: &str) -> Result<f64, String> {
+    let x: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?} is not a number"))?;
+    if !(x.is_finite() && x > 0.0 && x <= 20.0) {
+        return Err(format!("{s}: the speed must be a number in (0, 20]"));
+    }
+    Ok(x)
+}
+
+/// Parse a positive, finite number of seconds of at most one day.
+pub fn parse_positive_seconds(s: &str) -> Result<f64, String> {
+    let x: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?} is not a number"))?;
+    if !(x.is_finite() && x > 0.0 && x <= 86_400.0) {
+        return Err(format!("{s}: give a number of seconds in (0, 86400]"));
+    }
+    Ok(x)
+}
+
+/// Parse a finite number of seconds (negative allowed), e.g. a time offset.
+pub fn parse_seconds(s: &str) -> Result<f64, String> {
+    let x: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?} is not a number"))?;
+    if !x.is_finite() {
+        return Err(format!("{s}: not a finite number of seconds"));
+    }
+    Ok(x)
+}
+
+/// Parse a UNIX time in seconds: finite, within 1970 ..= 2286 (0 ..= 1e10 s).
+pub fn parse_unix_seconds(s: &str) -> Result<f64, String> {
+    let x = parse_seconds(s)?;
+    if !(0.0..=1e10).contains(&x) {
+        return Err(format!("{s}: a UNIX time in seconds lies in 0..=1e10"));
+    }
+    Ok(x)
+}
+
 /// Parse "A,B,C" into three finite numbers.
 pub fn parse_triple(s: &str) -> Result<[f64; 3], String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
@@ -397,16 +463,5 @@ pub fn parse_image_size(s: &str) -> Result<(u32, u32), String> {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn value_parsers() {
-        assert_eq!(parse_triple("-30, -30,0").unwrap(), [-30.0, -30.0, 0.0]);
-        assert!(parse_triple("1,2").is_err());
-        assert!(parse_triple("1,x,2").unwrap_err().contains("\"x\""));
-        assert!(parse_origin("91,0,0").unwrap_err().contains("latitude"));
-        assert_eq!(parse_image_size("1440x1080").unwrap(), (1440, 1080));
-        assert!(parse_image_size("1440").is_err());
-    }
-}
+#[path = "cli_tests.rs"]
+mod tests;

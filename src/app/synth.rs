@@ -8,9 +8,10 @@ use crate::synth::{paper_camera_position, synthesise, SynthSpec};
 
 /// Run `synth`.
 pub fn run(args: &SynthArgs) -> anyhow::Result<()> {
-    if args.n == 0 {
-        return Err(crate::Error::Usage("--n must be at least 1".into()).into());
-    }
+    // The command line bounds --n (cli::parse_sample_count); a caller building the
+    // arguments itself gets the same check.
+    crate::cli::parse_sample_count(&args.n.to_string())
+        .map_err(|e| crate::Error::Usage(format!("--n {e}")))?;
     let spec = SynthSpec {
         shape: args.shape,
         camera_at: args

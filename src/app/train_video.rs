@@ -1,6 +1,7 @@
 //! `train --video V --tlog T`: a video recorded separately from the telemetry. The vision
 //! front end runs over the video as fast as it decodes, the labels come from the log, and the
-//! two clocks are tied by `--video-start`/`--time-offset`, or estimated (`--align auto`).
+//! two clocks are tied by `--video-start` (UNIX s) or `--time-offset` (seconds after the log's
+//! first record, as `replay` reads it), or estimated (`--align auto`).
 
 use std::path::Path;
 
@@ -44,6 +45,33 @@ pub fn detect_video(path: &Path, settings: &Settings) -> Result<(FeatureTable, I
     ))
 }
 
+/// UNIX seconds of the video's first frame from `--video-start` (UNIX s) or `--time-offset`
+/// (seconds after the log's first record, whose UNIX time `log_start_s` reads): one meaning
+/// of `--time-offset` in `train` and `replay`. The two exclude each other on the command line.
+pub fn video_start_s(
+    start: Option<f64>,
+    offset: Option<f64>,
+    log_start_s: impl FnOnce() -> Result<f64>,
+) -> Result<f64> {
+    match (start, offset) {
+        (Some(u), _) => Ok(u),
+        (None, Some(o)) => Ok(log_start_s()? + o),
+        (None, None) => Err(Error::Usage(
+            "give --video-start UNIX_S or --time-offset S".into(),
+        )),
+    }
+}
+
+/// UNIX seconds of the first record from `system` in `tlog` (log time 0, as `replay` counts
+/// it).
+pub fn first_record_s(tlog: &Path, system: u8) -> Result<f64> {
+    let data = crate::telemetry::tlog::read_file(tlog)?;
+    crate::telemetry::TlogSlice::new(&data)
+        .find(|r| r.header.system_id == system as u32)
+        .map(|r| r.t_us as f64 * 1e-6)
+        .ok_or_else(|| Error::bad_input(tlog, format!("no record from system {system}")))
+}
+
 /// Build the labelled training input.
 pub fn video_input(args: &TrainArgs, settings: &Settings) -> Result<TrainInput> {
     let video = args.video.as_ref().expect("clap: --video");
@@ -56,9 +84,13 @@ pub fn video_input(args: &TrainArgs, settings: &Settings) -> Result<TrainInput> 
         ));
     }
     let (labels, report) = labels_from_tlog(tlog, &settings.labels, args.system, None)?;
+    // One meaning of --time-offset across commands (`replay` too): the video's first frame
+    // is that many seconds after the log's first record of the vehicle.
     let given = match (args.video_start, args.time_offset) {
         (None, None) => None,
-        (a, b) => Some(a.unwrap_or(0.0) + b.unwrap_or(0.0)),
+        (start, offset) => Some(video_start_s(start, offset, || {
+            first_record_s(tlog, labels.stats.system_id)
+        })?),
     };
     let (offset, how) = match (&args.align, given) {
         (None, Some(o)) => (o, "as given".to_string()),
@@ -124,4 +156,25 @@ pub fn video_input(args: &TrainArgs, settings: &Settings) -> Result<TrainInput> 
         ),
         labelled_here: true,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn time_offset_counts_from_the_logs_first_record_as_in_replay() {
+        // Issue 15: `train` took --time-offset as an absolute UNIX time, `replay` as seconds
+        // after the log's start.
+        let log_start = || Ok(1_766_000_000.0);
+        assert_eq!(
+            video_start_s(None, Some(12.5), log_start).unwrap(),
+            1_766_000_012.5
+        );
+        assert_eq!(
+            video_start_s(Some(1_766_000_100.0), None, log_start).unwrap(),
+            1_766_000_100.0
+        );
+        assert!(video_start_s(None, None, log_start).is_err());
+    }
 }
