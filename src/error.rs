@@ -2,7 +2,8 @@
 //!
 //! Every error renders as one line that names what was wrong and where (file, row, column,
 //! key, byte offset). The binary maps the variants onto exit codes: input, configuration and
-//! usage problems exit with 2, failures while running with 1 (DESIGN.md §3).
+//! usage problems exit with 2, failures while running with 1 (DESIGN.md §3), a job stopped
+//! by SIGINT or SIGTERM with 130 (the shell's 128 + SIGINT).
 
 use std::path::Path;
 
@@ -38,6 +39,10 @@ pub enum Error {
     /// A failure while running (link lost for good, a source that never came back...).
     #[error("{0}")]
     Runtime(String),
+
+    /// Stopped by SIGINT or SIGTERM before the job was done; what was written says so.
+    #[error("{0}")]
+    Interrupted(String),
 }
 
 impl Error {
@@ -63,9 +68,13 @@ impl Error {
         match self {
             Error::BadInput { .. } | Error::Config { .. } | Error::Io { .. } | Error::Usage(_) => 2,
             Error::Runtime(_) => 1,
+            Error::Interrupted(_) => EXIT_INTERRUPTED,
         }
     }
 }
+
+/// Exit code of a job stopped by SIGINT or SIGTERM (128 + SIGINT, as shells report it).
+pub const EXIT_INTERRUPTED: i32 = 130;
 
 /// Library result alias.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
@@ -90,5 +99,6 @@ mod tests {
         assert!(e.to_string().starts_with("/nope/m.json: create: "));
         assert!(!e.to_string().contains('\n'));
         assert_eq!(Error::Runtime("link lost".into()).exit_code(), 1);
+        assert_eq!(Error::Interrupted("stopped".into()).exit_code(), 130);
     }
 }

@@ -10,7 +10,7 @@ fn main() -> ExitCode {
     match groundcam::app::run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("groundcam: error: {err:#}");
+            eprintln!("groundcam: error: {}", groundcam::app::error_line(&err));
             ExitCode::from(groundcam::app::exit_code(&err))
         }
     }

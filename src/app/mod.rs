@@ -12,6 +12,7 @@ pub mod progress;
 pub mod replay;
 pub mod report;
 pub mod run;
+pub mod signals;
 pub mod sim;
 pub mod sitl_run;
 pub mod synth;
@@ -38,17 +39,47 @@ pub fn init_logging(verbose: u8) {
         .try_init();
 }
 
-/// Exit code for an error: 2 for bad input, configuration or usage, 1 otherwise.
+/// Exit code for an error (DESIGN.md §3, README "Exit status"): 2 for bad input,
+/// configuration or usage wherever it was found (a URL from the command line or from a
+/// config file alike), 130 for a job stopped by SIGINT/SIGTERM, 1 for a failure while
+/// running. The first library error in the chain decides.
 pub fn exit_code(err: &anyhow::Error) -> u8 {
-    match err.downcast_ref::<crate::Error>() {
-        Some(e) => e.exit_code() as u8,
-        None => 1,
+    for cause in err.chain() {
+        if let Some(e) = cause.downcast_ref::<crate::Error>() {
+            return e.exit_code() as u8;
+        }
+        if cause.downcast_ref::<crate::link::url::UrlError>().is_some() {
+            return 2;
+        }
     }
+    1
+}
+
+/// The one-line message of an error: its text, then each cause whose text it does not
+/// already contain (an I/O error's "(os error 2)" appears once, not twice).
+pub fn error_line(err: &anyhow::Error) -> String {
+    let mut line = err.to_string();
+    for cause in err.chain().skip(1) {
+        let c = cause.to_string();
+        if !line.contains(&c) {
+            line.push_str(": ");
+            line.push_str(&c);
+        }
+    }
+    line.replace('\n', " ")
 }
 
 /// Run one command line.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     let settings = Settings::load(cli.global.config.as_deref())?;
+    // The commands that stop cleanly take SIGINT and SIGTERM from the start: a signal in an
+    // early step (a sim's training) is kept and ends the job at its next stop point.
+    if matches!(
+        cli.command,
+        Command::Run(_) | Command::Collect(_) | Command::Replay(_) | Command::Sim(_)
+    ) {
+        signals::install();
+    }
     match &cli.command {
         Command::Synth(a) => synth::run(a),
         Command::Train(a) => train::run(a, &settings),
