@@ -74,12 +74,33 @@ fn prepare(dir: &Path) -> Result<SessionPaths> {
     Ok(paths)
 }
 
+/// Remove the files a session that never started created (and its folder, if this run
+/// created it and nothing else is in it).
+fn discard(paths: &SessionPaths, created_dir: bool) {
+    for p in [
+        paths.features(),
+        paths.telemetry(),
+        paths.video(),
+        paths.info(),
+    ] {
+        let _ = std::fs::remove_file(p);
+    }
+    if created_dir {
+        let _ = std::fs::remove_dir(&paths.dir);
+    }
+}
+
 /// Run `groundcam collect`.
 pub fn run(args: &CollectArgs, settings: &Settings) -> anyhow::Result<()> {
     quiet_opencv_logging();
     opencv::core::set_num_threads(1).map_err(|e| Error::Runtime(e.to_string()))?;
+    let url = LinkUrl::parse(&args.mavlink).map_err(Error::from)?;
+    // An unreadable video is bad input, refused before any file is created.
+    if let Some(v) = &args.video {
+        crate::app::run::check_video(v)?;
+    }
+    let created = !args.out.exists();
     let paths = prepare(&args.out)?;
-    let url = LinkUrl::parse(&args.mavlink)?;
     let clock: SharedClock = Arc::new(SystemClock::new());
     let camera = args
         .camera
@@ -100,8 +121,11 @@ pub fn run(args: &CollectArgs, settings: &Settings) -> anyhow::Result<()> {
         .build()
         .map_err(|e| Error::Runtime(format!("tokio runtime: {e}")))?;
     let started_unix_s = clock.now_us() as f64 * 1e-6;
-    let result: Result<Counts> = rt.block_on(async {
-        let link = MavLink::open(LinkOptions::from_settings(url, &settings.link)?, clock.clone());
+    let result: std::result::Result<Counts, (Error, bool)> = rt.block_on(async {
+        let link = MavLink::open(
+            LinkOptions::from_settings(url, &settings.link).map_err(|e| (e, false))?,
+            clock.clone(),
+        );
         let mut inbox = link.subscribe();
         let session = Session::spawn(link.clone(), clock.clone(), SessionConfig::from_settings(settings, None));
         let stop = Arc::new(AtomicBool::new(false));
@@ -110,7 +134,8 @@ pub fn run(args: &CollectArgs, settings: &Settings) -> anyhow::Result<()> {
         let mut c = Counts::default();
         let mut ticker = tokio::time::interval(Duration::from_secs(1));
         ticker.tick().await;
-        let ctrl_c = tokio::signal::ctrl_c();
+        // SIGINT and SIGTERM alike end the session cleanly (the video gets its index).
+        let ctrl_c = crate::app::signals::stopped();
         tokio::pin!(ctrl_c);
         eprintln!(
             "groundcam collect: {} + {} → {}; Ctrl-C stops",
@@ -118,11 +143,13 @@ pub fn run(args: &CollectArgs, settings: &Settings) -> anyhow::Result<()> {
             args.mavlink,
             paths.dir.display()
         );
+        let mut opened = false;
         let outcome: Result<()> = loop {
             tokio::select! {
                 ev = rx.recv() => match ev {
                     None => break Ok(()),
                     Some(VisionEvent::Opened(info)) => {
+                        opened = true;
                         let s = SessionInfo {
                             format_version: 1,
                             software: format!("groundcam {}", env!("CARGO_PKG_VERSION")),
@@ -198,11 +225,22 @@ pub fn run(args: &CollectArgs, settings: &Settings) -> anyhow::Result<()> {
         rx.close();
         while rx.recv().await.is_some() {}
         let _ = camera_thread.join();
-        outcome.map(|()| c)
+        outcome.map(|()| c).map_err(|e| (e, opened))
     });
     // Whatever happened, push what is buffered to disk before reporting.
     let flushed = features.flush().and(tlog.flush());
-    let c = result?;
+    let c = match result {
+        Ok(c) => c,
+        Err((e, opened)) => {
+            if !opened {
+                // The camera never opened: no session was recorded, so none is left behind
+                // (a folder without session.json would look like a broken session).
+                drop((features, tlog));
+                discard(&paths, created);
+            }
+            return Err(e.into());
+        }
+    };
     flushed?;
     println!(
         "session {}: {} frames ({} with the drone tracked), {} telemetry messages{}",

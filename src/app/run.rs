@@ -109,9 +109,6 @@ pub fn print_report(r: &BridgeReport) {
             l.frames_rx, l.frames_tx, l.garbage_bytes, l.crc_errors, l.reconnects
         );
     }
-    if let Some(e) = &r.source_error {
-        println!("camera stopped: {e}");
-    }
 }
 
 /// Run `groundcam run`.
@@ -132,12 +129,17 @@ pub fn run(args: &RunArgs, settings: &Settings) -> anyhow::Result<()> {
         .mavlink
         .clone()
         .unwrap_or_else(|| settings.link.url.clone());
-    let url = LinkUrl::parse(&url_text)?;
+    let url = LinkUrl::parse(&url_text).map_err(Error::from)?;
     let clock: SharedClock = Arc::new(SystemClock::new());
     let camera = args
         .camera
         .clone()
         .or_else(|| (!settings.bridge.camera.is_empty()).then(|| settings.bridge.camera.clone()));
+    // A video that cannot be read is bad input (exit 2), found before the link is opened;
+    // a camera that does not open is a runtime failure (exit 1), reported when it happens.
+    if let Some(v) = &args.video {
+        check_video(v)?;
+    }
     let factory = source_factory(args.video.clone(), camera, args.speed, clock.clone())?;
     let site = site_point(&file);
     let rt = tokio::runtime::Builder::new_current_thread()
@@ -151,8 +153,9 @@ pub fn run(args: &RunArgs, settings: &Settings) -> anyhow::Result<()> {
             model_path.display(),
             file.regressor.name()
         );
+        // SIGINT and SIGTERM end a bridge run cleanly: a stop on request is its normal end.
         let shutdown = async {
-            let _ = tokio::signal::ctrl_c().await;
+            crate::app::signals::stopped().await;
         };
         run_bridge(
             settings,
@@ -170,6 +173,35 @@ pub fn run(args: &RunArgs, settings: &Settings) -> anyhow::Result<()> {
         )
         .await
     })?;
+    // The bridge returns as soon as the source ends or fails: the totals go to stdout and
+    // the reason of a failure to stderr (exit 1) at once.
     print_report(&report);
+    run_outcome(&report, crate::app::signals::requested().is_some()).map_err(Into::into)
+}
+
+/// Whether a bridge run did its job: the source played to its end or the run was stopped
+/// on request (`stopped`: SIGINT/SIGTERM). A source that failed — never opened, or broke
+/// mid-run — or delivered no frame at all is a runtime failure (exit 1), so a supervisor
+/// (`Restart=on-failure`) restarts it.
+pub fn run_outcome(report: &BridgeReport, stopped: bool) -> crate::Result<()> {
+    if let Some(e) = &report.source_error {
+        return Err(Error::Runtime(if report.frames == 0 {
+            format!("the camera never delivered a frame: {e}")
+        } else {
+            format!("the camera stopped after {} frames: {e}", report.frames)
+        }));
+    }
+    if report.frames == 0 && !stopped {
+        return Err(Error::Runtime(
+            "the source ended without delivering a frame".into(),
+        ));
+    }
+    Ok(())
+}
+
+/// Open and close a video file once: an unreadable one is bad input (exit 2), said before
+/// anything else starts.
+pub fn check_video(path: &Path) -> crate::Result<()> {
+    drop(FileSource::open(path, FileOptions::default()).map_err(Error::from)?);
     Ok(())
 }
