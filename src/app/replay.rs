@@ -41,6 +41,9 @@ pub struct ReplayReport {
     /// Camera frames delivered / with an estimate sent by the bridge.
     pub frames: u64,
     pub sent: u64,
+    /// SIGINT/SIGTERM stopped the replay before the video ended: the scores cover only part
+    /// of the flight.
+    pub interrupted: bool,
 }
 
 /// What to replay (the CLI arguments, resolved).
@@ -91,9 +94,13 @@ pub fn replay(job: &ReplayJob, settings: &Settings) -> Result<ReplayReport> {
         VideoStart::Offset(s) => s,
         VideoStart::Unix(u) => u - vehicle.first_unix_us() as f64 * 1e-6,
     };
+    // Check the video opens, and that the log can score it, before the replay starts.
+    let info = FileSource::open(&job.video, FileOptions::default())
+        .map_err(Error::from)?
+        .info()
+        .clone();
+    check_scoreable(job, &vehicle, offset_s, &info)?;
     let offset_us = (offset_s * 1e6).round() as i64;
-    // Check the video opens before the replay starts.
-    drop(FileSource::open(&job.video, FileOptions::default()).map_err(Error::from)?);
     let truth = Arc::new(Mutex::new(Vec::new()));
     let (video, t, speed) = (job.video.clone(), truth.clone(), job.speed);
     let flight = fly_bridge(
@@ -143,6 +150,21 @@ pub fn replay(job: &ReplayJob, settings: &Settings) -> Result<ReplayReport> {
             Some(EkfFrame::new(origin, NedConvention::ArduPilot).ned(&g))
         },
     );
+    if run.metrics.samples == 0 && !flight.interrupted {
+        return Err(Error::bad_input(
+            &job.tlog,
+            format!(
+                "nothing to score: the bridge sent {} estimates over {} video frames and none falls within 1 s of the log's GLOBAL_POSITION_INT{}",
+                flight.bridge.sender.sent,
+                frames.len(),
+                if flight.bridge.sender.sent == 0 {
+                    " (no estimate at all: is the drone tracked, and is GNSS degraded in an --gnss-outage window?)"
+                } else {
+                    ""
+                }
+            ),
+        ));
+    }
     Ok(ReplayReport {
         tlog: job.tlog.clone(),
         video: job.video.clone(),
@@ -152,19 +174,78 @@ pub fn replay(job: &ReplayJob, settings: &Settings) -> Result<ReplayReport> {
         speed: job.speed,
         frames: frames.len() as u64,
         sent: flight.bridge.sender.sent,
+        interrupted: flight.interrupted,
     })
+}
+
+/// Refuse, before anything runs, a replay whose estimates could not be scored: a log
+/// without GLOBAL_POSITION_INT from the replayed vehicle (the truth), a log whose timestamps
+/// are broken (jumps of days, or no advance), a video placed entirely before or after the
+/// log. Each is bad input (exit 2) with the reason; the replay would otherwise run and
+/// report NaN metrics, or wait for a time that never comes.
+fn check_scoreable(
+    job: &ReplayJob,
+    vehicle: &TlogReplay,
+    offset_s: f64,
+    video: &crate::vision::SourceInfo,
+) -> Result<()> {
+    let (sys, _) = vehicle.identity();
+    if vehicle.gnss_truth().points().is_empty() {
+        return Err(Error::bad_input(
+            &job.tlog,
+            format!("no GLOBAL_POSITION_INT from system {sys}: nothing to score the estimates against (is --system the vehicle's id?)"),
+        ));
+    }
+    let report = vehicle.report();
+    if report.time_jumps > 0 {
+        return Err(Error::bad_input(
+            &job.tlog,
+            format!(
+                "the timestamps jump by more than 3 days {} times: the log has no usable time line",
+                report.time_jumps
+            ),
+        ));
+    }
+    let log_s = vehicle.end_us() as f64 * 1e-6 * job.speed;
+    if log_s < 1.0 {
+        return Err(Error::bad_input(
+            &job.tlog,
+            format!("the records of system {sys} span {log_s:.3} s: the timestamps do not advance (broken or reversed?)"),
+        ));
+    }
+    if !offset_s.is_finite() || offset_s >= log_s {
+        return Err(Error::Usage(format!(
+            "the video starts {offset_s} s after the log's first record, but the log ends at {log_s:.1} s: check --time-offset/--video-start"
+        )));
+    }
+    let video_s = match (video.frame_count, video.fps) {
+        (Some(n), Some(fps)) if fps > 0.0 => Some(n as f64 / fps),
+        _ => None,
+    };
+    if let Some(len) = video_s.filter(|&len| offset_s + len <= 0.0) {
+        return Err(Error::Usage(format!(
+            "the video ({len:.1} s) ends {:.1} s before the log's first record: check --time-offset/--video-start",
+            -(offset_s + len)
+        )));
+    }
+    Ok(())
 }
 
 /// Print the short human report.
 pub fn print_report(r: &ReplayReport) {
     let s = &r.score;
     println!(
-        "replay {} + {} at {}× (video at {:+.3} s of the log), outages {:?}",
+        "replay {} + {} at {}× (video at {:+.3} s of the log), outages {:?}{}",
         r.tlog.display(),
         r.video.display(),
         r.speed,
         r.video_offset_s,
-        r.outages_s
+        r.outages_s,
+        if r.interrupted {
+            " — INTERRUPTED, partial"
+        } else {
+            ""
+        }
     );
     println!(
         "  estimates: {} received of {} sent, first {} after the outage began, {:.1} % of outage frames covered, {:.1} Hz, {} while GNSS was good",
@@ -211,11 +292,24 @@ pub fn run(args: &ReplayArgs, settings: &Settings) -> anyhow::Result<()> {
         record: args.record.clone(),
         system: args.system,
     };
+    eprintln!(
+        "groundcam replay: {} + {} at {}×; Ctrl-C stops",
+        job.tlog.display(),
+        job.video.display(),
+        job.speed
+    );
     let report = replay(&job, settings)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print_report(&report);
+    }
+    if report.interrupted {
+        return Err(Error::Interrupted(format!(
+            "replay interrupted after {} of the video's frames: the metrics cover only that part (\"interrupted\": true)",
+            report.frames
+        ))
+        .into());
     }
     Ok(())
 }

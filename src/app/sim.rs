@@ -71,6 +71,8 @@ pub struct SimReport {
     /// Where the outputs went.
     pub out_dir: PathBuf,
     pub plots: Vec<PathBuf>,
+    /// SIGINT/SIGTERM cut the landing short: the scores cover only part of it.
+    pub interrupted: bool,
 }
 
 /// p50/p99 pair, ms.
@@ -219,6 +221,7 @@ pub fn simulate(
         collection_tracked: tracked,
         out_dir: out_dir.to_path_buf(),
         plots,
+        interrupted: landing.interrupted,
     };
     let json = serde_json::to_string_pretty(&report).expect("report serialises");
     let path = out_dir.join("metrics.json");
@@ -291,6 +294,7 @@ struct Landing {
     start_us: u64,
     frames: Vec<FrameTruth>,
     bridge: BridgeReport,
+    interrupted: bool,
 }
 
 fn fly_landing(
@@ -339,6 +343,7 @@ fn fly_landing(
         start_us: flight.start_us,
         frames,
         bridge: flight.bridge,
+        interrupted: flight.interrupted,
     })
 }
 
@@ -386,6 +391,7 @@ fn fly_landing_offline(
         start_us: flight.start_us,
         frames,
         bridge: flight.bridge,
+        interrupted: false,
     })
 }
 
@@ -457,6 +463,14 @@ pub fn run(args: &SimArgs, settings: &Settings) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print_report(&report, &mut std::io::stdout())?;
+    }
+    if report.interrupted {
+        return Err(Error::Interrupted(format!(
+            "sim interrupted: the landing was cut short ({} estimates); {}/metrics.json says \"interrupted\": true",
+            report.score.received,
+            report.out_dir.display()
+        ))
+        .into());
     }
     Ok(())
 }

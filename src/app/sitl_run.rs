@@ -24,6 +24,9 @@ pub struct BridgeFlight<V> {
     /// Monotonic µs of vehicle time 0 (the camera and the bridge use the same clock).
     pub start_us: u64,
     pub bridge: BridgeReport,
+    /// SIGINT or SIGTERM stopped the flight before its camera ended: the scores cover only
+    /// part of it.
+    pub interrupted: bool,
 }
 
 /// How to run it.
@@ -37,8 +40,9 @@ pub struct FlightSetup {
 }
 
 /// Run `vehicle` on a loopback socket and the bridge against it until the camera from
-/// `camera(clock, start_us)` ends (or Ctrl-C). `start_us` is the monotonic reading of
-/// vehicle time 0, so a camera can time its frames on the vehicle's time line.
+/// `camera(clock, start_us)` ends (or SIGINT/SIGTERM: then [`BridgeFlight::interrupted`]).
+/// `start_us` is the monotonic reading of vehicle time 0, so a camera can time its frames on
+/// the vehicle's time line; the clock it gets wakes from its sleeps when a stop is requested.
 pub fn fly_bridge<V: SimVehicle>(
     vehicle: V,
     settings: &Settings,
@@ -64,15 +68,18 @@ pub fn fly_bridge<V: SimVehicle>(
             .port();
         let url = LinkUrl::parse(&format!("udpout:127.0.0.1:{port}"))?;
         let (link, session) = crate::app::run::connect(url, settings, clock.clone(), setup.site)?;
+        let interrupted = std::sync::atomic::AtomicBool::new(false);
+        let camera_clock = crate::app::signals::InterruptibleClock::shared(clock.clone());
         let bridge = run_bridge(
             settings,
             estimator,
-            camera(clock.clone(), start_us),
+            camera(camera_clock, start_us),
             link,
             &session,
             clock.clone(),
             async {
-                let _ = tokio::signal::ctrl_c().await;
+                crate::app::signals::stopped().await;
+                interrupted.store(true, std::sync::atomic::Ordering::SeqCst);
             },
             BridgeOptions {
                 status_interval_s: 0.0,
@@ -95,6 +102,7 @@ pub fn fly_bridge<V: SimVehicle>(
             vision,
             start_us,
             bridge,
+            interrupted: interrupted.load(std::sync::atomic::Ordering::SeqCst),
         })
     })
 }
