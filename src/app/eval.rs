@@ -98,6 +98,7 @@ pub fn compare_rows(
     table: &FeatureTable,
     split_kind: crate::regress::settings::SplitKind,
 ) -> crate::Result<Vec<CompareRow>> {
+    crate::app::train::check_enough_rows(table, &[split_kind], settings)?;
     let s = validation_split(split_kind, &table.times(), &settings.training);
     let obs = split::pick(&table.observations(), &s.validation);
     let labels = split::pick(&table.labels(), &s.validation);

@@ -8,7 +8,7 @@ use crate::app::progress::Step;
 use crate::app::report::{metrics_header, metrics_row};
 use crate::cli::TrainArgs;
 use crate::config::Settings;
-use crate::features::{read_features, write_features, FeatureTable};
+use crate::features::{read_features, read_session_features, write_features, FeatureTable};
 use crate::geo::GeoOrigin;
 use crate::regress::model_file::{ImageSize, ModelFile, Validation};
 use crate::regress::settings::SplitKind;
@@ -131,7 +131,22 @@ pub fn session_input(
         true => Some(SessionInfo::load(&paths.info())?),
         false => None,
     };
-    let frames = read_features(&paths.features(), false)?;
+    // The session's writer flushes rows as they come: a killed `collect` leaves its last
+    // line torn, which is left out (and said), not a reason to refuse the session.
+    let (frames, torn) = read_session_features(&paths.features())?;
+    let torn_note = match &torn {
+        Some(t) => {
+            let note = format!(
+                "; {}: line {} was cut off mid-write ({} bytes, the session was interrupted) and is left out",
+                paths.features().display(),
+                t.line,
+                t.bytes
+            );
+            tracing::warn!("{}", &note[2..]);
+            note
+        }
+        None => String::new(),
+    };
     let (labels, report) = labels_from_tlog(&paths.telemetry(), &settings.labels, system, None)?;
     let (table, stats) = label_features(&frames, &labels.track, Some(&labels.attitude), 0.0);
     if table.rows.is_empty() {
@@ -155,7 +170,7 @@ pub fn session_input(
         origin: Some(labels.track.origin()),
         image,
         describe: format!(
-            "session {}: {} of {} tracked frames labelled ({} unlabelled); {}; tlog: {}",
+            "session {}: {} of {} tracked frames labelled ({} unlabelled); {}; tlog: {}{torn_note}",
             dir.display(),
             stats.labelled,
             stats.frames,
@@ -234,6 +249,7 @@ pub fn train_and_save(
         SplitKind::Random => [SplitKind::Random, SplitKind::Blocked],
         SplitKind::Blocked => [SplitKind::Blocked, SplitKind::Random],
     };
+    check_enough_rows(table, &splits, settings)?;
     let io = |e: std::io::Error| crate::Error::Runtime(format!("writing the report: {e}"));
     writeln!(w, "train {} on {}", regressor.name(), input.describe).map_err(io)?;
     if input.labelled_here {
@@ -299,6 +315,37 @@ pub fn train_and_save(
     )
     .map_err(io)?;
     Ok(file)
+}
+
+/// Fewest labelled rows a model is fitted on ([`crate::regress::fit`] refuses fewer).
+pub const MIN_TRAIN_ROWS: usize = 20;
+
+/// Refuse a table too small to validate and fit, in terms of the table the user gave: the
+/// fit inside a validation split sees only that split's training part, and a message about
+/// "13 rows" for a file of 20 would not say why.
+pub fn check_enough_rows(
+    table: &FeatureTable,
+    splits: &[SplitKind],
+    settings: &Settings,
+) -> crate::Result<()> {
+    let rows = table.rows.len();
+    if rows < MIN_TRAIN_ROWS {
+        return Err(crate::Error::Usage(format!(
+            "{rows} labelled rows are too few to train a model (need at least {MIN_TRAIN_ROWS})"
+        )));
+    }
+    let times = table.times();
+    for &kind in splits {
+        let s = validation_split(kind, &times, &settings.training);
+        if s.train.len() < MIN_TRAIN_ROWS {
+            return Err(crate::Error::Usage(format!(
+                "{rows} labelled rows are too few to validate on: the {} split leaves {} of them to fit on, and a model needs at least {MIN_TRAIN_ROWS}",
+                split_label(kind, settings),
+                s.train.len()
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// Refuse an output path that cannot be created, before any long work.
