@@ -35,8 +35,9 @@ fn counts(path: &std::path::Path) -> (BTreeMap<String, u64>, TlogReport) {
 }
 
 /// Our per-type counts equal pymavlink's, apart from its BAD_DATA pseudo-messages and the
-/// frames whose enum fields hold values outside the dialect (pymavlink does not check enums;
-/// the `mavlink` crate refuses them, and the report lists them as undecodable).
+/// frames whose enum fields hold values outside the dialect in messages groundcam does not
+/// read (pymavlink does not check enums; the `mavlink` crate refuses them, and the report
+/// lists them as undecodable; those groundcam reads are kept with a stand-in).
 fn assert_counts_match_pymavlink(
     path: &std::path::Path,
     ours: &BTreeMap<String, u64>,
@@ -60,6 +61,10 @@ fn assert_counts_match_pymavlink(
             path.display()
         );
     }
+}
+
+fn pymavlink_count(path: &std::path::Path, kind: &str) -> u64 {
+    mavpeer::peer("counts", path)[kind].as_u64().unwrap_or(0)
 }
 
 #[test]
@@ -97,12 +102,13 @@ fn vtol_log_has_the_documented_counts_and_rtk_fix_throughout() {
     assert_eq!(c["SIMSTATE"], 889);
     assert_eq!(c["EKF_STATUS_REPORT"], 812);
     // ArduPlane 3.10 acknowledges SET_MODE with COMMAND_ACK.command = 11, a message id that is
-    // no MAV_CMD: three frames the crate cannot decode.
-    assert_eq!(report.skipped_ranges, 3);
-    assert!(report
-        .skipped
-        .iter()
-        .all(|s| s.reason == SkipReason::Undecodable(77)));
+    // no MAV_CMD: three valid frames the crate alone cannot decode. They are kept, with a
+    // stand-in for the command (issue 15: they used to count as corrupt bytes).
+    assert_eq!(report.skipped_ranges, 0, "{report}");
+    assert_eq!(report.substituted, 3, "{report}");
+    let (_, sub) = report.first_substitution.unwrap();
+    assert_eq!((sub.field, sub.raw), ("COMMAND_ACK.command", 11));
+    assert_eq!(c["COMMAND_ACK"], pymavlink_count(&path, "COMMAND_ACK"));
     assert_counts_match_pymavlink(&path, &c, &report);
     let data = read_file(&path).unwrap();
     assert!(TlogSlice::new(&data).all(|r| match r.message {

@@ -122,9 +122,18 @@ impl RawFrame {
         &self.bytes[start..start + self.bytes[1] as usize]
     }
 
-    /// Decode the payload into a dialect message.
+    /// Decode the payload into a dialect message; an enum value the dialect lacks in a field
+    /// groundcam reads is replaced by its stand-in ([`super::lenient`]).
     pub fn decode(&self) -> Result<MavMessage, mavlink::error::ParserError> {
-        MavMessage::parse(self.version(), self.message_id(), self.payload())
+        self.decode_lenient().map(|(m, _)| m)
+    }
+
+    /// [`RawFrame::decode`], also saying which unknown enum value was replaced, if one was.
+    pub fn decode_lenient(
+        &self,
+    ) -> Result<(MavMessage, Option<super::lenient::Substitution>), mavlink::error::ParserError>
+    {
+        super::lenient::parse(self.version(), self.message_id(), self.payload())
     }
 
     /// The frame as the crate's raw MAVLink 2 type (for signature checks).

@@ -53,6 +53,7 @@ pub mod edge;
 pub mod framing;
 pub mod gnss_monitor;
 pub mod heartbeat;
+pub mod lenient;
 pub mod session;
 pub mod session_core;
 pub mod settings;

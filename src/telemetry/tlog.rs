@@ -17,9 +17,11 @@
 //! the CRC that makes a false resync in garbage practically impossible, and one corrupt timestamp
 //! cannot condemn the rest of a file. Frames that are valid MAVLink but hold an enum value the
 //! `mavlink` crate's dialect lacks (ArduPlane 3.10 acknowledges SET_MODE with
-//! COMMAND_ACK.command = 11, no MAV_CMD) cannot be decoded by the crate and are reported as
-//! undecodable; pymavlink, which does not check enums, shows them. Signatures of signed frames
-//! are kept (see [`TlogRecord::frame_range`]) but not verified (no key).
+//! COMMAND_ACK.command = 11, no MAV_CMD) are kept when the message is one groundcam reads,
+//! with a stand-in for the value ([`crate::link::lenient`]; the record's frame bytes keep the
+//! true one) and counted in the report; other such frames are reported as undecodable.
+//! pymavlink, which does not check enums, shows them all. Signatures of signed frames are kept
+//! (see [`TlogRecord::frame_range`]) but not verified (no key).
 //!
 //! Two readers share one decoder: [`TlogSlice`] iterates over bytes in memory (a whole file read
 //! with [`read_file`]), [`TlogReader`] streams from any `Read` with a fixed buffer. The
@@ -136,6 +138,10 @@ pub struct TlogReport {
     /// Valid records whose timestamp is more than three days from the previous record's
     /// (a corrupt timestamp, or a logger clock reset).
     pub time_jumps: u64,
+    /// Records kept with an unknown enum value replaced by its stand-in.
+    pub substituted: u64,
+    /// The first of them: its offset and what was replaced.
+    pub first_substitution: Option<(u64, crate::link::lenient::Substitution)>,
 }
 
 impl TlogReport {
@@ -172,6 +178,13 @@ impl fmt::Display for TlogReport {
                 self.time_jumps
             )?;
         }
+        if let Some((offset, sub)) = &self.first_substitution {
+            write!(
+                f,
+                "; {} records with an enum value this dialect lacks, kept (first at offset {offset}: {sub})",
+                self.substituted
+            )?;
+        }
         if let Some((offset, len)) = self.truncated_tail {
             write!(
                 f,
@@ -185,7 +198,7 @@ impl fmt::Display for TlogReport {
 /// Outcome of decoding at one position.
 #[allow(clippy::large_enum_variant)] // moved once per record; boxing would allocate each time
 enum Decoded {
-    Record(TlogRecord),
+    Record(TlogRecord, Option<crate::link::lenient::Substitution>),
     Invalid(SkipReason),
     /// More bytes are needed to decide.
     Incomplete,
@@ -246,16 +259,19 @@ fn decode_at(buf: &[u8], offset: u64) -> Decoded {
         return Decoded::Invalid(reason);
     }
     let payload = &frame[header_len..crc_at];
-    match MavMessage::parse(version, msgid, payload) {
-        Ok(message) => Decoded::Record(TlogRecord {
-            t_us,
-            offset,
-            len: (8 + frame_len) as u16,
-            version,
-            signed,
-            header,
-            message,
-        }),
+    match crate::link::lenient::parse(version, msgid, payload) {
+        Ok((message, sub)) => Decoded::Record(
+            TlogRecord {
+                t_us,
+                offset,
+                len: (8 + frame_len) as u16,
+                version,
+                signed,
+                header,
+                message,
+            },
+            sub,
+        ),
         Err(mavlink::error::ParserError::UnknownMessage { .. }) => {
             Decoded::Invalid(SkipReason::UnknownMessage(msgid))
         }
@@ -292,7 +308,7 @@ impl Scanner {
         loop {
             let offset = base + pos as u64;
             match decode_at(&buf[pos..], offset) {
-                Decoded::Record(rec) => {
+                Decoded::Record(rec, sub) => {
                     let plausible = match self.plausible(&rec, &buf[pos + rec.len as usize..]) {
                         Some(p) => p,
                         None if at_eof => false,
@@ -308,6 +324,10 @@ impl Scanner {
                         }
                         self.last_t_us = Some(rec.t_us);
                         self.report.records += 1;
+                        if let Some(sub) = sub {
+                            self.report.substituted += 1;
+                            self.report.first_substitution.get_or_insert((offset, sub));
+                        }
                         let len = rec.len as usize;
                         return Scan::Record(rec, pos + len);
                     }
@@ -358,7 +378,7 @@ impl Scanner {
             return Some(true);
         }
         match decode_at(rest, 0) {
-            Decoded::Record(next) => Some(next.t_us.abs_diff(rec.t_us) <= RESYNC_TIME_WINDOW_US),
+            Decoded::Record(next, _) => Some(next.t_us.abs_diff(rec.t_us) <= RESYNC_TIME_WINDOW_US),
             Decoded::Invalid(_) => Some(false),
             Decoded::Incomplete => None,
         }
