@@ -151,7 +151,7 @@ pub struct AutopilotTracker {
     requests_sent: u64,
 }
 
-fn is_vehicle_autopilot(hb: &apm::HEARTBEAT_DATA) -> bool {
+pub(crate) fn is_vehicle_autopilot(hb: &apm::HEARTBEAT_DATA) -> bool {
     use MavType::*;
     hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID
         && !matches!(

@@ -19,7 +19,10 @@ use std::time::Duration;
 
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio::net::UdpSocket;
-use tokio::sync::{broadcast, watch};
+
+#[path = "servers.rs"]
+mod servers;
+use tokio::sync::{broadcast, mpsc, watch};
 
 use super::apm::MavMessage;
 use super::edge::{AutopilotLink, Inbox, LinkError, LinkState, LinkStats, Received, Written};
@@ -50,6 +53,9 @@ pub struct LinkOptions {
     pub write_timeout: Duration,
     /// Received messages buffered per subscriber before the slowest one loses some.
     pub rx_capacity: usize,
+    /// The autopilot's system id (`link.target_system`; None: the first vehicle autopilot
+    /// heard). On tcpin/udpin its peer keeps our frames whoever else connects.
+    pub target_system: Option<u8>,
 }
 
 /// MAVLink 2 signing parameters.
@@ -93,6 +99,10 @@ impl LinkOptions {
             reconnect_max: Duration::from_secs_f64(s.reconnect_max_s),
             write_timeout: Duration::from_secs_f64(s.write_timeout_ms / 1000.0),
             rx_capacity: 1024,
+            target_system: match s.target_system {
+                AutoOr::Value(v) => Some(v),
+                AutoOr::Auto => None,
+            },
         })
     }
 }
@@ -112,10 +122,14 @@ struct Counters {
     connect_failures: AtomicU64,
     last_rx_us: AtomicU64,
     lagged: AtomicU64,
+    substituted: AtomicU64,
+    tcp_clients: AtomicU64,
 }
 
 enum Sink {
     Stream(Box<dyn AsyncWrite + Send + Unpin>),
+    /// The write half of the tcpin client our frames go to ([`servers`]).
+    Tcp(tokio::net::tcp::OwnedWriteHalf),
     Udp {
         socket: Arc<UdpSocket>,
         /// `Some` for udpout; `None` for udpin (reply to the last peer heard).
@@ -141,6 +155,19 @@ pub(crate) struct Shared {
     last_error: Mutex<Option<String>>,
     rx: broadcast::Sender<Received>,
     write_timeout: Duration,
+    /// The autopilot system whose HEARTBEAT marks the autopilot's peer: `link.target_system`
+    /// when configured, else the first vehicle autopilot heard; u16::MAX while none.
+    autopilot_system: AtomicU16,
+    /// The autopilot's address on a tcpin/udpin link, once identified.
+    autopilot_peer: Mutex<Option<String>>,
+}
+
+/// What [`Shared::deliver`] did with a frame.
+enum Delivery {
+    /// Refused by signing, or not decodable.
+    Refused,
+    /// Handed to subscribers; `autopilot`: it is the target autopilot's HEARTBEAT.
+    Delivered { autopilot: bool },
 }
 
 struct TaskGuard(tokio::task::JoinHandle<()>);
@@ -193,6 +220,8 @@ impl MavLink {
             last_error: Mutex::new(None),
             rx,
             write_timeout: opts.write_timeout,
+            autopilot_system: AtomicU16::new(opts.target_system.map_or(u16::MAX, u16::from)),
+            autopilot_peer: Mutex::new(None),
         });
         let task = tokio::spawn(supervise(shared.clone(), opts));
         MavLink {
@@ -217,9 +246,15 @@ impl MavLink {
         *self.shared.local_addr.lock().unwrap()
     }
 
-    /// The address replies go to on a udpin link (the last peer heard), if any.
+    /// The address replies go to on a udpin link (the autopilot's once heard, before that
+    /// the last peer that sent a valid frame), if any.
     pub fn udp_peer(&self) -> Option<SocketAddr> {
         *self.shared.udp_peer.lock().unwrap()
+    }
+
+    /// The autopilot's address on a tcpin/udpin link, once its HEARTBEAT was heard there.
+    pub fn autopilot_peer(&self) -> Option<String> {
+        self.shared.autopilot_peer.lock().unwrap().clone()
     }
 }
 
@@ -255,6 +290,8 @@ impl AutopilotLink for MavLink {
             connect_failures: r(&c.connect_failures),
             last_rx_us: Some(r(&c.last_rx_us)).filter(|&t| t > 0),
             lagged: r(&c.lagged),
+            substituted: r(&c.substituted),
+            tcp_clients: r(&c.tcp_clients),
             last_error: self.shared.last_error.lock().unwrap().clone(),
         }
     }
@@ -287,7 +324,7 @@ async fn send_frame(sh: &Shared, msg: &MavMessage) -> Result<Written, LinkError>
         Sink::Udp { fixed: None, .. } => {
             Some(sh.udp_peer.lock().unwrap().ok_or(LinkError::NoPeer)?)
         }
-        Sink::Stream(_) => None,
+        Sink::Stream(_) | Sink::Tcp(_) => None,
     };
     let [sys, comp] = sh.identity.load(Ordering::Relaxed).to_be_bytes();
     let mut raw = slot.encoder.encode(sys, comp, msg, sh.signer.is_some());
@@ -298,6 +335,7 @@ async fn send_frame(sh: &Shared, msg: &MavMessage) -> Result<Written, LinkError>
     let write = async {
         match sink {
             Sink::Stream(w) => w.write_all(bytes).await,
+            Sink::Tcp(w) => w.write_all(bytes).await,
             Sink::Udp { socket, .. } => {
                 let peer = peer.expect("udp sinks have a peer");
                 socket.send_to(bytes, peer).await.map(|_| ())
@@ -346,8 +384,29 @@ impl Shared {
         *prev = now;
     }
 
-    /// Verify and decode one frame and hand it to subscribers. Returns false if refused.
-    fn deliver(&self, frame: RawFrame) -> bool {
+    /// Whether `message` from system `sys` is the target autopilot's HEARTBEAT (locking onto
+    /// the first vehicle autopilot heard when no target is configured).
+    fn is_autopilot_heartbeat(&self, sys: u32, message: &MavMessage) -> bool {
+        let MavMessage::HEARTBEAT(hb) = message else {
+            return false;
+        };
+        if sys > 255 || !super::autopilot::is_vehicle_autopilot(hb) {
+            return false;
+        }
+        let locked = self.autopilot_system.compare_exchange(
+            u16::MAX,
+            sys as u16,
+            Ordering::SeqCst,
+            Ordering::SeqCst,
+        );
+        match locked {
+            Ok(_) => true,
+            Err(current) => current == sys as u16,
+        }
+    }
+
+    /// Verify and decode one frame and hand it to subscribers.
+    fn deliver(&self, frame: RawFrame) -> Delivery {
         let unix_us = self.clock.unix_us();
         if let Some(signer) = &self.signer {
             if let Err(why) = signer.lock().unwrap().verify(&frame, unix_us) {
@@ -364,11 +423,22 @@ impl Shared {
                         why
                     );
                 }
-                return false;
+                return Delivery::Refused;
             }
         }
-        let message = match frame.decode() {
-            Ok(m) => m,
+        let message = match frame.decode_lenient() {
+            Ok((m, None)) => m,
+            Ok((m, Some(sub))) => {
+                let n = self.counters.substituted.fetch_add(1, Ordering::Relaxed);
+                if n == 0 {
+                    tracing::warn!(
+                        "{}: {sub} (system {}); such frames are kept and counted",
+                        self.url,
+                        frame.header().system_id
+                    );
+                }
+                m
+            }
             Err(e) => {
                 let n = self.counters.decode_errors.fetch_add(1, Ordering::Relaxed);
                 if n == 0 {
@@ -378,9 +448,10 @@ impl Shared {
                         frame.message_id()
                     );
                 }
-                return false;
+                return Delivery::Refused;
             }
         };
+        let autopilot = self.is_autopilot_heartbeat(frame.header().system_id, &message);
         let t_us = self.clock.monotonic_us();
         self.counters.frames_rx.fetch_add(1, Ordering::Relaxed);
         self.counters.last_rx_us.store(t_us, Ordering::Relaxed);
@@ -393,7 +464,7 @@ impl Shared {
             message,
             frame,
         });
-        true
+        Delivery::Delivered { autopilot }
     }
 }
 
@@ -405,7 +476,7 @@ async fn supervise(sh: Arc<Shared>, opts: LinkOptions) {
             loop {
                 match transport::open_udp(&hp, inbound).await {
                     Ok((socket, fixed)) => {
-                        let cause = serve_udp(&sh, socket, fixed).await;
+                        let cause = servers::serve_udp(&sh, socket, fixed).await;
                         link_lost(&sh, &cause);
                     }
                     Err(e) => connect_failed(&sh, &e, &backoff),
@@ -419,7 +490,7 @@ async fn supervise(sh: Arc<Shared>, opts: LinkOptions) {
                     *sh.local_addr.lock().unwrap() = listener.local_addr().ok();
                     sh.set_state(LinkState::Listening);
                     tracing::info!("{}: listening", sh.url);
-                    let cause = serve_tcp_listener(&sh, listener).await;
+                    let cause = servers::serve_tcp_listener(&sh, listener).await;
                     link_lost(&sh, &cause);
                 }
                 Err(e) => connect_failed(&sh, &e, &backoff),
@@ -480,12 +551,18 @@ async fn serve_stream(sh: &Shared, halves: StreamHalves) -> String {
     install(sh, Sink::Stream(writer)).await;
     sh.set_state(LinkState::Up);
     tracing::info!("{}: connected", sh.url);
-    let cause = read_stream(sh, reader).await;
+    let cause = read_stream(sh, reader, None).await;
     uninstall(sh).await;
     cause
 }
 
-async fn read_stream(sh: &Shared, mut reader: Box<dyn AsyncRead + Send + Unpin>) -> String {
+/// Read a byte stream until it ends; a tcpin `client` (its id and the listener's event
+/// channel) reports each target-autopilot HEARTBEAT it carries.
+async fn read_stream(
+    sh: &Shared,
+    mut reader: Box<dyn AsyncRead + Send + Unpin>,
+    client: Option<(u64, &mpsc::UnboundedSender<servers::ClientEvent>)>,
+) -> String {
     let mut scanner = FrameScanner::new();
     let mut prev = ScanCounters::default();
     let mut buf = vec![0u8; 4096];
@@ -495,109 +572,18 @@ async fn read_stream(sh: &Shared, mut reader: Box<dyn AsyncRead + Send + Unpin>)
             Ok(n) => {
                 scanner.push(&buf[..n]);
                 while let Some(frame) = scanner.next_frame() {
-                    sh.deliver(frame);
+                    let delivery = sh.deliver(frame);
+                    if let (Delivery::Delivered { autopilot: true }, Some((id, tx))) =
+                        (delivery, client)
+                    {
+                        // Every one (1 Hz): the listener decides whether it moves anything.
+                        let _ = tx.send(servers::ClientEvent::Autopilot(id));
+                    }
                 }
                 sh.account(scanner.counters(), &mut prev);
             }
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
             Err(e) => return format!("read failed: {e}"),
-        }
-    }
-}
-
-async fn serve_tcp_listener(sh: &Shared, listener: tokio::net::TcpListener) -> String {
-    let mut clients = 0u64;
-    let mut accepted = listener.accept().await;
-    loop {
-        let (stream, peer) = match accepted {
-            Ok(x) => x,
-            Err(e) => return format!("accept failed: {e}"),
-        };
-        let _ = stream.set_nodelay(true);
-        if clients > 0 {
-            sh.counters.reconnects.fetch_add(1, Ordering::Relaxed);
-        }
-        clients += 1;
-        let (r, w) = stream.into_split();
-        install(sh, Sink::Stream(Box::new(w))).await;
-        sh.set_state(LinkState::Up);
-        tracing::info!("{}: client {peer} connected", sh.url);
-        // The newest client wins: a vehicle that rebooted may not have closed the old socket.
-        tokio::select! {
-            cause = read_stream(sh, Box::new(r)) => {
-                uninstall(sh).await;
-                link_lost(sh, &format!("client {peer}: {cause}"));
-                sh.set_state(LinkState::Listening);
-                accepted = listener.accept().await;
-            }
-            next = listener.accept() => {
-                tracing::info!("{}: a new client replaces {peer}", sh.url);
-                uninstall(sh).await;
-                accepted = next;
-            }
-        }
-    }
-}
-
-async fn serve_udp(sh: &Shared, socket: UdpSocket, fixed: Option<SocketAddr>) -> String {
-    let socket = Arc::new(socket);
-    *sh.local_addr.lock().unwrap() = socket.local_addr().ok();
-    install(
-        sh,
-        Sink::Udp {
-            socket: socket.clone(),
-            fixed,
-        },
-    )
-    .await;
-    sh.set_state(if fixed.is_some() {
-        LinkState::Up
-    } else {
-        LinkState::Listening
-    });
-    tracing::info!(
-        "{}: bound to {}",
-        sh.url,
-        socket
-            .local_addr()
-            .map(|a| a.to_string())
-            .unwrap_or_default()
-    );
-    let mut scanner = FrameScanner::new();
-    let mut prev = ScanCounters::default();
-    let mut buf = vec![0u8; 65536];
-    let mut consecutive_errors = 0u32;
-    loop {
-        let (n, from) = match socket.recv_from(&mut buf).await {
-            Ok(x) => x,
-            // ICMP "port unreachable" surfaces here on some systems: not fatal for UDP.
-            Err(e) if consecutive_errors < 100 => {
-                consecutive_errors += 1;
-                tracing::debug!("{}: receive error: {e}", sh.url);
-                continue;
-            }
-            Err(e) => {
-                uninstall(sh).await;
-                return format!("receive keeps failing: {e}");
-            }
-        };
-        consecutive_errors = 0;
-        scanner.push(&buf[..n]);
-        let mut valid = false;
-        while let Some(frame) = scanner.next_frame() {
-            valid |= sh.deliver(frame);
-        }
-        scanner.discard_partial();
-        sh.account(scanner.counters(), &mut prev);
-        if fixed.is_none() && valid {
-            // Only a peer that sent a valid frame may take over the reply address.
-            let mut peer = sh.udp_peer.lock().unwrap();
-            if *peer != Some(from) {
-                tracing::info!("{}: replying to {from}", sh.url);
-                *peer = Some(from);
-                drop(peer);
-                sh.set_state(LinkState::Up);
-            }
         }
     }
 }

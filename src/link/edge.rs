@@ -111,6 +111,11 @@ pub struct LinkStats {
     pub last_rx_us: Option<u64>,
     /// Messages a slow subscriber missed.
     pub lagged: u64,
+    /// Frames kept with an enum value the dialect lacks replaced by a stand-in
+    /// ([`super::lenient`]).
+    pub substituted: u64,
+    /// tcpin clients connected now.
+    pub tcp_clients: u64,
     /// The last fault, as logged.
     pub last_error: Option<String>,
 }
@@ -280,6 +285,8 @@ impl AutopilotLink for FakeLink {
             connect_failures: 0,
             last_rx_us: None,
             lagged: 0,
+            substituted: 0,
+            tcp_clients: 0,
             last_error: None,
         }
     }

@@ -3,9 +3,9 @@
 //! | URL | meaning |
 //! |---|---|
 //! | `serial:/dev/ttyUSB0:57600` | serial device at a baud rate |
-//! | `udpin:0.0.0.0:14550` | listen on a UDP port; reply to whoever spoke last |
+//! | `udpin:0.0.0.0:14550` | listen on a UDP port; reply to the autopilot (before it is heard, to whoever spoke last) |
 //! | `udpout:192.168.1.10:14550` | send to a UDP address (and read what comes back) |
-//! | `tcpin:0.0.0.0:5760` | listen for a TCP client |
+//! | `tcpin:0.0.0.0:5760` | listen for TCP clients; our frames go to the autopilot's |
 //! | `tcpout:127.0.0.1:5760` | connect to a TCP server (SITL's default port 5760) |
 //!
 //! IPv6 hosts go in brackets: `udpin:[::]:14550`.
@@ -17,11 +17,13 @@ use std::fmt;
 pub enum LinkUrl {
     /// A serial device path and its baud rate (bits/s).
     Serial { path: String, baud: u32 },
-    /// Bind a UDP socket here; replies go to the last peer heard from.
+    /// Bind a UDP socket here; replies go to the autopilot (the last valid peer until it is
+    /// heard).
     UdpIn(HostPort),
     /// Send UDP datagrams to this address from an ephemeral local port.
     UdpOut(HostPort),
-    /// Listen for TCP clients here (the newest client wins).
+    /// Listen for TCP clients here; the autopilot's connection keeps our frames (the newest
+    /// client until it is heard).
     TcpIn(HostPort),
     /// Connect to this TCP server, reconnecting when it closes.
     TcpOut(HostPort),
