@@ -39,6 +39,9 @@ fn check(r: &Row, limit_s: f64) -> (Outcome, Vec<String>) {
         o.error_line().to_string()
     };
     let mut bad = Vec::new();
+    if o.hung {
+        bad.push(format!("{}: hung (killed after {limit_s} s)", r.what));
+    }
     if o.stderr.contains("panicked") || o.stderr.contains("RUST_BACKTRACE") {
         bad.push(format!("{}: panicked: {}", r.what, o.stderr));
     }
@@ -219,7 +222,8 @@ fn every_defect_of_the_sweep_exits_as_the_contract_says() {
     let u1e300 = s(&d.join("u1e300.csv"));
     let uall = s(&d.join("uall.csv"));
     let csv_s = s(&csv);
-    let rows = vec![
+    let rows =
+        vec![
         // Panics, an abort and a hang.
         row(
             "train, one u = 1e300",
@@ -483,19 +487,19 @@ fn every_defect_of_the_sweep_exits_as_the_contract_says() {
             "--speed 0",
             &["run", "--model", &bs, "--video", &blank_s, "--speed", "0"],
             2,
-            &[],
+            &["for '--speed <SPEED>'", "the speed must be a number in (0, 20]"],
         ),
         row(
             "--speed -1",
             &["run", "--model", &bs, "--video", &blank_s, "--speed=-1"],
             2,
-            &[],
+            &["the speed must be a number in (0, 20]"],
         ),
         row(
             "--speed NaN",
             &["run", "--model", &bs, "--video", &blank_s, "--speed", "NaN"],
             2,
-            &[],
+            &["the speed must be a number in (0, 20]"],
         ),
         row(
             "--align-window -5",
@@ -512,7 +516,7 @@ fn every_defect_of_the_sweep_exits_as_the_contract_says() {
                 &s(&d.join("x.json")),
             ],
             2,
-            &[],
+            &["for '--align-window <S>'", "give a number of seconds in (0, 86400]"],
         ),
         row(
             "train, 5 rows",
@@ -570,7 +574,7 @@ fn every_defect_of_the_sweep_exits_as_the_contract_says() {
     ];
     let mut failures = Vec::new();
     for r in &rows {
-        let (o, mut bad) = check(r, 120.0);
+        let (o, mut bad) = check(r, 60.0);
         if r.what == "eval, missing model" && o.error_line().matches("os error 2").count() != 1 {
             bad.push(format!("{}: {:?}", r.what, o.error_line()));
         }

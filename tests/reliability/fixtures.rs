@@ -26,6 +26,8 @@ pub const ORIGIN: (f64, f64, f64) = (47.397742, 8.545594, 488.0);
 #[derive(Debug)]
 pub struct Outcome {
     pub code: Option<i32>,
+    /// Still running at the watchdog's limit (then killed).
+    pub hung: bool,
     pub stdout: String,
     pub stderr: String,
 }
@@ -44,8 +46,8 @@ pub fn groundcam(args: &[&str]) -> Command {
     c
 }
 
-/// Run `cmd` to its end; if it has not exited after `limit_s` it is killed and the test fails
-/// as a hang (the limit is a watchdog far above the command's normal time, not a measure).
+/// Run `cmd` to its end; if it has not exited after `limit_s` it is killed and reported as
+/// hung (the limit is a watchdog far above the command's normal time, not a measure).
 pub fn finish(mut cmd: Command, limit_s: f64, what: &str) -> Outcome {
     let mut child = cmd
         .stdout(Stdio::piped())
@@ -64,19 +66,22 @@ pub fn finish(mut cmd: Command, limit_s: f64, what: &str) -> Outcome {
         s
     });
     let start = Instant::now();
+    let mut hung = false;
     let status = loop {
         if let Some(st) = child.try_wait().unwrap() {
             break st;
         }
         if start.elapsed() > Duration::from_secs_f64(limit_s) {
+            eprintln!("{what}: still running after {limit_s} s (a hang): killed");
+            hung = true;
             let _ = child.kill();
-            let _ = child.wait();
-            panic!("{what}: still running after {limit_s} s (a hang)");
+            break child.wait().unwrap();
         }
         std::thread::sleep(Duration::from_millis(20));
     };
     Outcome {
         code: status.code(),
+        hung,
         stdout: t_out.join().unwrap(),
         stderr: t_err.join().unwrap(),
     }
