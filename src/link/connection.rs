@@ -11,28 +11,29 @@
 //! `send` never waits for a reconnection: while the transport is down it fails at once with
 //! [`LinkError::Down`]. The stats (bytes, frames, garbage, CRC errors, reconnects...) are
 //! atomics readable at any time; the state is a `watch` so callers can wait for changes.
+//! The supervisor task and the transports it serves — with the autopilot's peer kept on
+//! `tcpin` and `udpin` whoever else connects — are in [`servers`].
 
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU16, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
+use tokio::io::{AsyncWrite, AsyncWriteExt};
 use tokio::net::UdpSocket;
-
-#[path = "servers.rs"]
-mod servers;
-use tokio::sync::{broadcast, mpsc, watch};
+use tokio::sync::{broadcast, watch};
 
 use super::apm::MavMessage;
 use super::edge::{AutopilotLink, Inbox, LinkError, LinkState, LinkStats, Received, Written};
-use super::framing::{FrameEncoder, FrameScanner, RawFrame, ScanCounters};
+use super::framing::{FrameEncoder, RawFrame, ScanCounters};
 use super::settings::LinkSettings;
 use super::signing::{Rejection, Signer, SigningKey};
-use super::transport::{self, Backoff, StreamHalves};
 use super::url::LinkUrl;
 use crate::clock::SharedClock;
 use crate::config::AutoOr;
+
+#[path = "servers.rs"]
+mod servers;
 
 /// How to open and run a link.
 #[derive(Debug, Clone)]
@@ -223,7 +224,7 @@ impl MavLink {
             autopilot_system: AtomicU16::new(opts.target_system.map_or(u16::MAX, u16::from)),
             autopilot_peer: Mutex::new(None),
         });
-        let task = tokio::spawn(supervise(shared.clone(), opts));
+        let task = tokio::spawn(servers::supervise(shared.clone(), opts));
         MavLink {
             shared,
             _task: Arc::new(TaskGuard(task)),
@@ -465,125 +466,5 @@ impl Shared {
             frame,
         });
         Delivery::Delivered { autopilot }
-    }
-}
-
-async fn supervise(sh: Arc<Shared>, opts: LinkOptions) {
-    let mut backoff = Backoff::new(opts.reconnect_initial, opts.reconnect_max);
-    match opts.url.clone() {
-        LinkUrl::UdpIn(hp) | LinkUrl::UdpOut(hp) => {
-            let inbound = matches!(opts.url, LinkUrl::UdpIn(_));
-            loop {
-                match transport::open_udp(&hp, inbound).await {
-                    Ok((socket, fixed)) => {
-                        let cause = servers::serve_udp(&sh, socket, fixed).await;
-                        link_lost(&sh, &cause);
-                    }
-                    Err(e) => connect_failed(&sh, &e, &backoff),
-                }
-                tokio::time::sleep(backoff.next_delay()).await;
-            }
-        }
-        LinkUrl::TcpIn(hp) => loop {
-            match transport::bind_tcp(&hp).await {
-                Ok(listener) => {
-                    *sh.local_addr.lock().unwrap() = listener.local_addr().ok();
-                    sh.set_state(LinkState::Listening);
-                    tracing::info!("{}: listening", sh.url);
-                    let cause = servers::serve_tcp_listener(&sh, listener).await;
-                    link_lost(&sh, &cause);
-                }
-                Err(e) => connect_failed(&sh, &e, &backoff),
-            }
-            tokio::time::sleep(backoff.next_delay()).await;
-        },
-        url @ (LinkUrl::TcpOut(_) | LinkUrl::Serial { .. }) => {
-            let mut ever_up = false;
-            loop {
-                match transport::open_stream(&url).await {
-                    Ok(halves) => {
-                        backoff.reset();
-                        if ever_up {
-                            sh.counters.reconnects.fetch_add(1, Ordering::Relaxed);
-                        }
-                        ever_up = true;
-                        let cause = serve_stream(&sh, halves).await;
-                        link_lost(&sh, &cause);
-                    }
-                    Err(e) => connect_failed(&sh, &e, &backoff),
-                }
-                tokio::time::sleep(backoff.next_delay()).await;
-            }
-        }
-    }
-}
-
-fn connect_failed(sh: &Shared, e: &str, backoff: &Backoff) {
-    let n = sh.counters.connect_failures.fetch_add(1, Ordering::Relaxed);
-    let first_of_run = backoff.attempts() == 0;
-    let msg = format!("{}: cannot open: {e}", sh.url);
-    if first_of_run || n == 0 {
-        tracing::warn!("{msg}; retrying with backoff");
-    } else {
-        tracing::debug!("{msg}");
-    }
-    sh.set_error(msg);
-    sh.set_state(LinkState::Down);
-}
-
-fn link_lost(sh: &Shared, cause: &str) {
-    let msg = format!("{}: link lost: {cause}", sh.url);
-    tracing::warn!("{msg}; reconnecting");
-    sh.set_error(msg);
-    sh.set_state(LinkState::Down);
-}
-
-async fn install(sh: &Shared, sink: Sink) {
-    sh.writer.lock().await.sink = Some(sink);
-}
-
-async fn uninstall(sh: &Shared) {
-    sh.writer.lock().await.sink = None;
-}
-
-async fn serve_stream(sh: &Shared, halves: StreamHalves) -> String {
-    let StreamHalves { reader, writer } = halves;
-    install(sh, Sink::Stream(writer)).await;
-    sh.set_state(LinkState::Up);
-    tracing::info!("{}: connected", sh.url);
-    let cause = read_stream(sh, reader, None).await;
-    uninstall(sh).await;
-    cause
-}
-
-/// Read a byte stream until it ends; a tcpin `client` (its id and the listener's event
-/// channel) reports each target-autopilot HEARTBEAT it carries.
-async fn read_stream(
-    sh: &Shared,
-    mut reader: Box<dyn AsyncRead + Send + Unpin>,
-    client: Option<(u64, &mpsc::UnboundedSender<servers::ClientEvent>)>,
-) -> String {
-    let mut scanner = FrameScanner::new();
-    let mut prev = ScanCounters::default();
-    let mut buf = vec![0u8; 4096];
-    loop {
-        match reader.read(&mut buf).await {
-            Ok(0) => return "closed by the peer".into(),
-            Ok(n) => {
-                scanner.push(&buf[..n]);
-                while let Some(frame) = scanner.next_frame() {
-                    let delivery = sh.deliver(frame);
-                    if let (Delivery::Delivered { autopilot: true }, Some((id, tx))) =
-                        (delivery, client)
-                    {
-                        // Every one (1 Hz): the listener decides whether it moves anything.
-                        let _ = tx.send(servers::ClientEvent::Autopilot(id));
-                    }
-                }
-                sh.account(scanner.counters(), &mut prev);
-            }
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) => return format!("read failed: {e}"),
-        }
     }
 }

@@ -1,5 +1,6 @@
-//! The inbound transports of a [`super::MavLink`]: a `tcpin` listener and a `udpin` socket,
-//! which can hear more than one peer — the autopilot, and also a ground station, a port
+//! The I/O task of a [`super::MavLink`]: opening each transport, reconnecting it with
+//! backoff, reading it into frames. The inbound transports — a `tcpin` listener and a `udpin`
+//! socket — can hear more than one peer: the autopilot, and also a ground station, a port
 //! scanner or a client sending junk.
 //!
 //! Both keep **the autopilot**: the peer whose HEARTBEAT is the target system's (the
@@ -25,9 +26,13 @@ use tokio::net::tcp::OwnedWriteHalf;
 use tokio::net::{TcpListener, UdpSocket};
 use tokio::sync::mpsc;
 
-use super::{install, link_lost, read_stream, uninstall, Delivery, Shared, Sink};
+use tokio::io::{AsyncRead, AsyncReadExt};
+
+use super::{Delivery, LinkOptions, Shared, Sink};
 use crate::link::edge::LinkState;
 use crate::link::framing::{FrameScanner, ScanCounters};
+use crate::link::transport::{self, Backoff, StreamHalves};
+use crate::link::url::LinkUrl;
 
 /// Most TCP clients served at once.
 pub const MAX_TCP_CLIENTS: usize = 8;
@@ -267,6 +272,126 @@ pub(super) async fn serve_udp(sh: &Shared, socket: UdpSocket, fixed: Option<Sock
             *peer = Some(reply_to);
             drop(peer);
             sh.set_state(LinkState::Up);
+        }
+    }
+}
+
+pub(super) async fn supervise(sh: Arc<Shared>, opts: LinkOptions) {
+    let mut backoff = Backoff::new(opts.reconnect_initial, opts.reconnect_max);
+    match opts.url.clone() {
+        LinkUrl::UdpIn(hp) | LinkUrl::UdpOut(hp) => {
+            let inbound = matches!(opts.url, LinkUrl::UdpIn(_));
+            loop {
+                match transport::open_udp(&hp, inbound).await {
+                    Ok((socket, fixed)) => {
+                        let cause = serve_udp(&sh, socket, fixed).await;
+                        link_lost(&sh, &cause);
+                    }
+                    Err(e) => connect_failed(&sh, &e, &backoff),
+                }
+                tokio::time::sleep(backoff.next_delay()).await;
+            }
+        }
+        LinkUrl::TcpIn(hp) => loop {
+            match transport::bind_tcp(&hp).await {
+                Ok(listener) => {
+                    *sh.local_addr.lock().unwrap() = listener.local_addr().ok();
+                    sh.set_state(LinkState::Listening);
+                    tracing::info!("{}: listening", sh.url);
+                    let cause = serve_tcp_listener(&sh, listener).await;
+                    link_lost(&sh, &cause);
+                }
+                Err(e) => connect_failed(&sh, &e, &backoff),
+            }
+            tokio::time::sleep(backoff.next_delay()).await;
+        },
+        url @ (LinkUrl::TcpOut(_) | LinkUrl::Serial { .. }) => {
+            let mut ever_up = false;
+            loop {
+                match transport::open_stream(&url).await {
+                    Ok(halves) => {
+                        backoff.reset();
+                        if ever_up {
+                            sh.counters.reconnects.fetch_add(1, Ordering::Relaxed);
+                        }
+                        ever_up = true;
+                        let cause = serve_stream(&sh, halves).await;
+                        link_lost(&sh, &cause);
+                    }
+                    Err(e) => connect_failed(&sh, &e, &backoff),
+                }
+                tokio::time::sleep(backoff.next_delay()).await;
+            }
+        }
+    }
+}
+
+fn connect_failed(sh: &Shared, e: &str, backoff: &Backoff) {
+    let n = sh.counters.connect_failures.fetch_add(1, Ordering::Relaxed);
+    let first_of_run = backoff.attempts() == 0;
+    let msg = format!("{}: cannot open: {e}", sh.url);
+    if first_of_run || n == 0 {
+        tracing::warn!("{msg}; retrying with backoff");
+    } else {
+        tracing::debug!("{msg}");
+    }
+    sh.set_error(msg);
+    sh.set_state(LinkState::Down);
+}
+
+fn link_lost(sh: &Shared, cause: &str) {
+    let msg = format!("{}: link lost: {cause}", sh.url);
+    tracing::warn!("{msg}; reconnecting");
+    sh.set_error(msg);
+    sh.set_state(LinkState::Down);
+}
+
+async fn install(sh: &Shared, sink: Sink) {
+    sh.writer.lock().await.sink = Some(sink);
+}
+
+async fn uninstall(sh: &Shared) {
+    sh.writer.lock().await.sink = None;
+}
+
+async fn serve_stream(sh: &Shared, halves: StreamHalves) -> String {
+    let StreamHalves { reader, writer } = halves;
+    install(sh, Sink::Stream(writer)).await;
+    sh.set_state(LinkState::Up);
+    tracing::info!("{}: connected", sh.url);
+    let cause = read_stream(sh, reader, None).await;
+    uninstall(sh).await;
+    cause
+}
+
+/// Read a byte stream until it ends; a tcpin `client` (its id and the listener's event
+/// channel) reports each target-autopilot HEARTBEAT it carries.
+async fn read_stream(
+    sh: &Shared,
+    mut reader: Box<dyn AsyncRead + Send + Unpin>,
+    client: Option<(u64, &mpsc::UnboundedSender<ClientEvent>)>,
+) -> String {
+    let mut scanner = FrameScanner::new();
+    let mut prev = ScanCounters::default();
+    let mut buf = vec![0u8; 4096];
+    loop {
+        match reader.read(&mut buf).await {
+            Ok(0) => return "closed by the peer".into(),
+            Ok(n) => {
+                scanner.push(&buf[..n]);
+                while let Some(frame) = scanner.next_frame() {
+                    let delivery = sh.deliver(frame);
+                    if let (Delivery::Delivered { autopilot: true }, Some((id, tx))) =
+                        (delivery, client)
+                    {
+                        // Every one (1 Hz): the listener decides whether it moves anything.
+                        let _ = tx.send(ClientEvent::Autopilot(id));
+                    }
+                }
+                sh.account(scanner.counters(), &mut prev);
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return format!("read failed: {e}"),
         }
     }
 }

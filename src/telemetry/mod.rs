@@ -9,6 +9,7 @@ pub mod dataset;
 pub mod labels;
 pub mod timebase;
 pub mod tlog;
+pub mod tlog_report;
 pub mod tlog_writer;
 
 pub use tlog::{MavMessage, TlogReader, TlogRecord, TlogReport, TlogSlice};
