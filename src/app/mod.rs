@@ -73,11 +73,14 @@ pub fn error_line(err: &anyhow::Error) -> String {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     let settings = Settings::load(cli.global.config.as_deref())?;
     // The commands that stop cleanly take SIGINT and SIGTERM from the start: a signal in an
-    // early step (a sim's training) is kept and ends the job at its next stop point.
-    if matches!(
-        cli.command,
-        Command::Run(_) | Command::Collect(_) | Command::Replay(_) | Command::Sim(_)
-    ) {
+    // early step (a sim's training) is kept and ends the job at its next stop point. `sim
+    // --fast` flies on simulated time with no stop point: the signal's default action ends it.
+    let stops_cleanly = match &cli.command {
+        Command::Run(_) | Command::Collect(_) | Command::Replay(_) => true,
+        Command::Sim(a) => !a.fast,
+        _ => false,
+    };
+    if stops_cleanly {
         signals::install();
     }
     match &cli.command {
