@@ -20,5 +20,9 @@ mod fixtures;
 mod links;
 #[path = "reliability/props.rs"]
 mod props;
+#[path = "reliability/props_files.rs"]
+mod props_files;
 #[path = "reliability/signals.rs"]
 mod signals;
+#[path = "reliability/table_inputs.rs"]
+mod table_inputs;
