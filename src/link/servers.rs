@@ -12,7 +12,8 @@
 //!   connected; our frames go to the autopilot's connection only. A client that connects,
 //!   closes, or sends garbage never takes its place. The autopilot's place passes to another
 //!   connection only when that one sends the target's HEARTBEAT (a vehicle that rebooted may
-//!   not have closed its old socket, which is then dropped). At most [`MAX_TCP_CLIENTS`] are
+//!   not have closed its old socket, which is then dropped). When the autopilot's connection
+//!   ends, nothing is sent until a client connects again. At most [`MAX_TCP_CLIENTS`] are
 //!   served: a new one beyond that replaces the oldest that is not the autopilot.
 //! - **udpin**: replies go to the address the target's heartbeats come from; a ground
 //!   station's heartbeats on the same port do not move them.
@@ -92,29 +93,35 @@ impl Clients {
         sh.set_state(LinkState::Up);
     }
 
-    /// Forget client `id`; if it was the write target, the newest remaining client becomes
-    /// it (no autopilot is connected then), or the link waits for one.
+    /// Forget client `id`. If it was the write target: when it was the autopilot, the link
+    /// waits for a new connection (the others did not prove to be the vehicle); before an
+    /// autopilot is known, the newest remaining client becomes the target.
     async fn remove(&mut self, sh: &Shared, id: u64) {
         let Some(c) = self.map.remove(&id) else {
             return;
         };
-        if self.autopilot == Some(id) {
+        // Counted before the state changes, so a caller woken by the state sees the count.
+        sh.counters
+            .tcp_clients
+            .store(self.map.len() as u64, Ordering::Relaxed);
+        let was_autopilot = self.autopilot == Some(id);
+        if was_autopilot {
             self.autopilot = None;
             *sh.autopilot_peer.lock().unwrap() = None;
         }
         if self.target == Some(id) {
             self.target = None;
             uninstall(sh).await;
-            if let Some(&next) = self.map.keys().next_back() {
+            let next = (!was_autopilot)
+                .then(|| self.map.keys().next_back().copied())
+                .flatten();
+            if let Some(next) = next {
                 self.retarget(sh, next).await;
             } else {
                 sh.set_state(LinkState::Listening);
             }
         }
         drop(c);
-        sh.counters
-            .tcp_clients
-            .store(self.map.len() as u64, Ordering::Relaxed);
     }
 }
 
@@ -260,10 +267,10 @@ pub(super) async fn serve_udp(sh: &Shared, socket: UdpSocket, fixed: Option<Sock
             continue;
         }
         // Replies follow the autopilot; before it is heard, any peer that sent a valid frame.
-        if autopilot && autopilot_at != Some(from) {
+        let moved = autopilot && autopilot_at != Some(from);
+        if moved {
             tracing::info!("{}: the autopilot is at {from}", sh.url);
             autopilot_at = Some(from);
-            *sh.autopilot_peer.lock().unwrap() = Some(from.to_string());
         }
         let reply_to = autopilot_at.unwrap_or(from);
         let mut peer = sh.udp_peer.lock().unwrap();
@@ -272,6 +279,10 @@ pub(super) async fn serve_udp(sh: &Shared, socket: UdpSocket, fixed: Option<Sock
             *peer = Some(reply_to);
             drop(peer);
             sh.set_state(LinkState::Up);
+        }
+        // Published after the reply address, so whoever sees it sees the address too.
+        if moved {
+            *sh.autopilot_peer.lock().unwrap() = Some(from.to_string());
         }
     }
 }

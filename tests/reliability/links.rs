@@ -103,6 +103,23 @@ async fn a_port_scan_and_a_junk_client_on_tcpin_cost_the_autopilot_no_estimate()
     assert_eq!(st.state, LinkState::Up, "{st:?}");
     assert_eq!(st.reconnects, 0, "the autopilot was never replaced: {st:?}");
     assert_eq!(ap.connections(), 1);
+
+    // The autopilot goes away while the junk client stays: nothing is sent to the junk, the
+    // link waits, and the autopilot's return gets our frames again.
+    ap.drop_link(Duration::from_millis(500));
+    wait_state(&link, 10.0, |s| s == LinkState::Listening).await;
+    assert_eq!(link.stats().tcp_clients, 1);
+    wait_stats(&link, 20.0, "the autopilot back", |s| {
+        s.state == LinkState::Up && s.reconnects == 1 && s.tcp_clients == 2
+    })
+    .await;
+    link.send(&estimate(100)).await.unwrap();
+    ap.wait_heard(
+        Duration::from_secs(10),
+        "the estimate after the return",
+        |h| estimates_heard(h).contains(&100).then_some(()),
+    )
+    .await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -238,13 +255,15 @@ async fn a_gps_fix_type_the_dialect_lacks_does_not_degrade_gnss() {
         .is_err());
     let st = link.stats();
     assert!(st.substituted >= 15 && st.decode_errors == 0, "{st:?}");
-    let out = within(30.0, "pymavlink to finish", child.wait())
-        .await
-        .unwrap();
-    assert!(out.success());
+    // Never degraded while the reports came (checked before the peer stops: its silence
+    // afterwards would rightly degrade GNSS).
     while let Ok(ev) = events.try_recv() {
         if let SessionEvent::Gnss(t) = ev {
             assert_ne!(t.to, GnssState::Degraded, "{t:?}");
         }
     }
+    let out = within(30.0, "pymavlink to finish", child.wait())
+        .await
+        .unwrap();
+    assert!(out.success());
 }
