@@ -71,6 +71,8 @@ pub struct SimReport {
     /// Where the outputs went.
     pub out_dir: PathBuf,
     pub plots: Vec<PathBuf>,
+    /// SIGINT/SIGTERM cut the landing short: the scores cover only part of it.
+    pub interrupted: bool,
 }
 
 /// What the tracker followed on the landing, against the renderer's truth.
@@ -296,6 +298,7 @@ pub fn simulate(
         collection_tracked: tracked,
         out_dir: out_dir.to_path_buf(),
         plots,
+        interrupted: landing.interrupted,
     };
     let json = serde_json::to_string_pretty(&report).expect("report serialises");
     let path = out_dir.join("metrics.json");
@@ -370,6 +373,7 @@ struct Landing {
     bridge: BridgeReport,
     /// What the bridge did with every frame (simulated time only).
     frame_log: Vec<FrameRecord>,
+    interrupted: bool,
 }
 
 fn fly_landing(
@@ -419,6 +423,7 @@ fn fly_landing(
         frames,
         bridge: flight.bridge,
         frame_log: Vec::new(),
+        interrupted: flight.interrupted,
     })
 }
 
@@ -467,6 +472,7 @@ fn fly_landing_offline(
         frames,
         bridge: flight.bridge,
         frame_log: flight.frames,
+        interrupted: false,
     })
 }
 
@@ -633,6 +639,14 @@ pub fn run(args: &SimArgs, settings: &Settings) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print_report(&report, &mut std::io::stdout())?;
+    }
+    if report.interrupted {
+        return Err(Error::Interrupted(format!(
+            "sim interrupted: the landing was cut short ({} estimates); {}/metrics.json says \"interrupted\": true",
+            report.score.received,
+            report.out_dir.display()
+        ))
+        .into());
     }
     Ok(())
 }

@@ -11,25 +11,29 @@
 //! `send` never waits for a reconnection: while the transport is down it fails at once with
 //! [`LinkError::Down`]. The stats (bytes, frames, garbage, CRC errors, reconnects...) are
 //! atomics readable at any time; the state is a `watch` so callers can wait for changes.
+//! The supervisor task and the transports it serves — with the autopilot's peer kept on
+//! `tcpin` and `udpin` whoever else connects — are in [`servers`].
 
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU16, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
+use tokio::io::{AsyncWrite, AsyncWriteExt};
 use tokio::net::UdpSocket;
 use tokio::sync::{broadcast, watch};
 
 use super::apm::MavMessage;
 use super::edge::{AutopilotLink, Inbox, LinkError, LinkState, LinkStats, Received, Written};
-use super::framing::{FrameEncoder, FrameScanner, RawFrame, ScanCounters};
+use super::framing::{FrameEncoder, RawFrame, ScanCounters};
 use super::settings::LinkSettings;
 use super::signing::{Rejection, Signer, SigningKey};
-use super::transport::{self, Backoff, StreamHalves};
 use super::url::LinkUrl;
 use crate::clock::SharedClock;
 use crate::config::AutoOr;
+
+#[path = "servers.rs"]
+mod servers;
 
 /// How to open and run a link.
 #[derive(Debug, Clone)]
@@ -50,6 +54,9 @@ pub struct LinkOptions {
     pub write_timeout: Duration,
     /// Received messages buffered per subscriber before the slowest one loses some.
     pub rx_capacity: usize,
+    /// The autopilot's system id (`link.target_system`; None: the first vehicle autopilot
+    /// heard). On tcpin/udpin its peer keeps our frames whoever else connects.
+    pub target_system: Option<u8>,
 }
 
 /// MAVLink 2 signing parameters.
@@ -93,6 +100,10 @@ impl LinkOptions {
             reconnect_max: Duration::from_secs_f64(s.reconnect_max_s),
             write_timeout: Duration::from_secs_f64(s.write_timeout_ms / 1000.0),
             rx_capacity: 1024,
+            target_system: match s.target_system {
+                AutoOr::Value(v) => Some(v),
+                AutoOr::Auto => None,
+            },
         })
     }
 }
@@ -112,10 +123,14 @@ struct Counters {
     connect_failures: AtomicU64,
     last_rx_us: AtomicU64,
     lagged: AtomicU64,
+    substituted: AtomicU64,
+    tcp_clients: AtomicU64,
 }
 
 enum Sink {
     Stream(Box<dyn AsyncWrite + Send + Unpin>),
+    /// The write half of the tcpin client our frames go to ([`servers`]).
+    Tcp(tokio::net::tcp::OwnedWriteHalf),
     Udp {
         socket: Arc<UdpSocket>,
         /// `Some` for udpout; `None` for udpin (reply to the last peer heard).
@@ -141,6 +156,19 @@ pub(crate) struct Shared {
     last_error: Mutex<Option<String>>,
     rx: broadcast::Sender<Received>,
     write_timeout: Duration,
+    /// The autopilot system whose HEARTBEAT marks the autopilot's peer: `link.target_system`
+    /// when configured, else the first vehicle autopilot heard; u16::MAX while none.
+    autopilot_system: AtomicU16,
+    /// The autopilot's address on a tcpin/udpin link, once identified.
+    autopilot_peer: Mutex<Option<String>>,
+}
+
+/// What [`Shared::deliver`] did with a frame.
+enum Delivery {
+    /// Refused by signing, or not decodable.
+    Refused,
+    /// Handed to subscribers; `autopilot`: it is the target autopilot's HEARTBEAT.
+    Delivered { autopilot: bool },
 }
 
 struct TaskGuard(tokio::task::JoinHandle<()>);
@@ -193,8 +221,10 @@ impl MavLink {
             last_error: Mutex::new(None),
             rx,
             write_timeout: opts.write_timeout,
+            autopilot_system: AtomicU16::new(opts.target_system.map_or(u16::MAX, u16::from)),
+            autopilot_peer: Mutex::new(None),
         });
-        let task = tokio::spawn(supervise(shared.clone(), opts));
+        let task = tokio::spawn(servers::supervise(shared.clone(), opts));
         MavLink {
             shared,
             _task: Arc::new(TaskGuard(task)),
@@ -217,9 +247,15 @@ impl MavLink {
         *self.shared.local_addr.lock().unwrap()
     }
 
-    /// The address replies go to on a udpin link (the last peer heard), if any.
+    /// The address replies go to on a udpin link (the autopilot's once heard, before that
+    /// the last peer that sent a valid frame), if any.
     pub fn udp_peer(&self) -> Option<SocketAddr> {
         *self.shared.udp_peer.lock().unwrap()
+    }
+
+    /// The autopilot's address on a tcpin/udpin link, once its HEARTBEAT was heard there.
+    pub fn autopilot_peer(&self) -> Option<String> {
+        self.shared.autopilot_peer.lock().unwrap().clone()
     }
 }
 
@@ -255,6 +291,8 @@ impl AutopilotLink for MavLink {
             connect_failures: r(&c.connect_failures),
             last_rx_us: Some(r(&c.last_rx_us)).filter(|&t| t > 0),
             lagged: r(&c.lagged),
+            substituted: r(&c.substituted),
+            tcp_clients: r(&c.tcp_clients),
             last_error: self.shared.last_error.lock().unwrap().clone(),
         }
     }
@@ -287,7 +325,7 @@ async fn send_frame(sh: &Shared, msg: &MavMessage) -> Result<Written, LinkError>
         Sink::Udp { fixed: None, .. } => {
             Some(sh.udp_peer.lock().unwrap().ok_or(LinkError::NoPeer)?)
         }
-        Sink::Stream(_) => None,
+        Sink::Stream(_) | Sink::Tcp(_) => None,
     };
     let [sys, comp] = sh.identity.load(Ordering::Relaxed).to_be_bytes();
     let mut raw = slot.encoder.encode(sys, comp, msg, sh.signer.is_some());
@@ -298,6 +336,7 @@ async fn send_frame(sh: &Shared, msg: &MavMessage) -> Result<Written, LinkError>
     let write = async {
         match sink {
             Sink::Stream(w) => w.write_all(bytes).await,
+            Sink::Tcp(w) => w.write_all(bytes).await,
             Sink::Udp { socket, .. } => {
                 let peer = peer.expect("udp sinks have a peer");
                 socket.send_to(bytes, peer).await.map(|_| ())
@@ -346,8 +385,29 @@ impl Shared {
         *prev = now;
     }
 
-    /// Verify and decode one frame and hand it to subscribers. Returns false if refused.
-    fn deliver(&self, frame: RawFrame) -> bool {
+    /// Whether `message` from system `sys` is the target autopilot's HEARTBEAT (locking onto
+    /// the first vehicle autopilot heard when no target is configured).
+    fn is_autopilot_heartbeat(&self, sys: u32, message: &MavMessage) -> bool {
+        let MavMessage::HEARTBEAT(hb) = message else {
+            return false;
+        };
+        if sys > 255 || !super::autopilot::is_vehicle_autopilot(hb) {
+            return false;
+        }
+        let locked = self.autopilot_system.compare_exchange(
+            u16::MAX,
+            sys as u16,
+            Ordering::SeqCst,
+            Ordering::SeqCst,
+        );
+        match locked {
+            Ok(_) => true,
+            Err(current) => current == sys as u16,
+        }
+    }
+
+    /// Verify and decode one frame and hand it to subscribers.
+    fn deliver(&self, frame: RawFrame) -> Delivery {
         let unix_us = self.clock.unix_us();
         if let Some(signer) = &self.signer {
             if let Err(why) = signer.lock().unwrap().verify(&frame, unix_us) {
@@ -364,11 +424,22 @@ impl Shared {
                         why
                     );
                 }
-                return false;
+                return Delivery::Refused;
             }
         }
-        let message = match frame.decode() {
-            Ok(m) => m,
+        let message = match frame.decode_lenient() {
+            Ok((m, None)) => m,
+            Ok((m, Some(sub))) => {
+                let n = self.counters.substituted.fetch_add(1, Ordering::Relaxed);
+                if n == 0 {
+                    tracing::warn!(
+                        "{}: {sub} (system {}); such frames are kept and counted",
+                        self.url,
+                        frame.header().system_id
+                    );
+                }
+                m
+            }
             Err(e) => {
                 let n = self.counters.decode_errors.fetch_add(1, Ordering::Relaxed);
                 if n == 0 {
@@ -378,9 +449,10 @@ impl Shared {
                         frame.message_id()
                     );
                 }
-                return false;
+                return Delivery::Refused;
             }
         };
+        let autopilot = self.is_autopilot_heartbeat(frame.header().system_id, &message);
         let t_us = self.clock.monotonic_us();
         self.counters.frames_rx.fetch_add(1, Ordering::Relaxed);
         self.counters.last_rx_us.store(t_us, Ordering::Relaxed);
@@ -393,211 +465,6 @@ impl Shared {
             message,
             frame,
         });
-        true
-    }
-}
-
-async fn supervise(sh: Arc<Shared>, opts: LinkOptions) {
-    let mut backoff = Backoff::new(opts.reconnect_initial, opts.reconnect_max);
-    match opts.url.clone() {
-        LinkUrl::UdpIn(hp) | LinkUrl::UdpOut(hp) => {
-            let inbound = matches!(opts.url, LinkUrl::UdpIn(_));
-            loop {
-                match transport::open_udp(&hp, inbound).await {
-                    Ok((socket, fixed)) => {
-                        let cause = serve_udp(&sh, socket, fixed).await;
-                        link_lost(&sh, &cause);
-                    }
-                    Err(e) => connect_failed(&sh, &e, &backoff),
-                }
-                tokio::time::sleep(backoff.next_delay()).await;
-            }
-        }
-        LinkUrl::TcpIn(hp) => loop {
-            match transport::bind_tcp(&hp).await {
-                Ok(listener) => {
-                    *sh.local_addr.lock().unwrap() = listener.local_addr().ok();
-                    sh.set_state(LinkState::Listening);
-                    tracing::info!("{}: listening", sh.url);
-                    let cause = serve_tcp_listener(&sh, listener).await;
-                    link_lost(&sh, &cause);
-                }
-                Err(e) => connect_failed(&sh, &e, &backoff),
-            }
-            tokio::time::sleep(backoff.next_delay()).await;
-        },
-        url @ (LinkUrl::TcpOut(_) | LinkUrl::Serial { .. }) => {
-            let mut ever_up = false;
-            loop {
-                match transport::open_stream(&url).await {
-                    Ok(halves) => {
-                        backoff.reset();
-                        if ever_up {
-                            sh.counters.reconnects.fetch_add(1, Ordering::Relaxed);
-                        }
-                        ever_up = true;
-                        let cause = serve_stream(&sh, halves).await;
-                        link_lost(&sh, &cause);
-                    }
-                    Err(e) => connect_failed(&sh, &e, &backoff),
-                }
-                tokio::time::sleep(backoff.next_delay()).await;
-            }
-        }
-    }
-}
-
-fn connect_failed(sh: &Shared, e: &str, backoff: &Backoff) {
-    let n = sh.counters.connect_failures.fetch_add(1, Ordering::Relaxed);
-    let first_of_run = backoff.attempts() == 0;
-    let msg = format!("{}: cannot open: {e}", sh.url);
-    if first_of_run || n == 0 {
-        tracing::warn!("{msg}; retrying with backoff");
-    } else {
-        tracing::debug!("{msg}");
-    }
-    sh.set_error(msg);
-    sh.set_state(LinkState::Down);
-}
-
-fn link_lost(sh: &Shared, cause: &str) {
-    let msg = format!("{}: link lost: {cause}", sh.url);
-    tracing::warn!("{msg}; reconnecting");
-    sh.set_error(msg);
-    sh.set_state(LinkState::Down);
-}
-
-async fn install(sh: &Shared, sink: Sink) {
-    sh.writer.lock().await.sink = Some(sink);
-}
-
-async fn uninstall(sh: &Shared) {
-    sh.writer.lock().await.sink = None;
-}
-
-async fn serve_stream(sh: &Shared, halves: StreamHalves) -> String {
-    let StreamHalves { reader, writer } = halves;
-    install(sh, Sink::Stream(writer)).await;
-    sh.set_state(LinkState::Up);
-    tracing::info!("{}: connected", sh.url);
-    let cause = read_stream(sh, reader).await;
-    uninstall(sh).await;
-    cause
-}
-
-async fn read_stream(sh: &Shared, mut reader: Box<dyn AsyncRead + Send + Unpin>) -> String {
-    let mut scanner = FrameScanner::new();
-    let mut prev = ScanCounters::default();
-    let mut buf = vec![0u8; 4096];
-    loop {
-        match reader.read(&mut buf).await {
-            Ok(0) => return "closed by the peer".into(),
-            Ok(n) => {
-                scanner.push(&buf[..n]);
-                while let Some(frame) = scanner.next_frame() {
-                    sh.deliver(frame);
-                }
-                sh.account(scanner.counters(), &mut prev);
-            }
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) => return format!("read failed: {e}"),
-        }
-    }
-}
-
-async fn serve_tcp_listener(sh: &Shared, listener: tokio::net::TcpListener) -> String {
-    let mut clients = 0u64;
-    let mut accepted = listener.accept().await;
-    loop {
-        let (stream, peer) = match accepted {
-            Ok(x) => x,
-            Err(e) => return format!("accept failed: {e}"),
-        };
-        let _ = stream.set_nodelay(true);
-        if clients > 0 {
-            sh.counters.reconnects.fetch_add(1, Ordering::Relaxed);
-        }
-        clients += 1;
-        let (r, w) = stream.into_split();
-        install(sh, Sink::Stream(Box::new(w))).await;
-        sh.set_state(LinkState::Up);
-        tracing::info!("{}: client {peer} connected", sh.url);
-        // The newest client wins: a vehicle that rebooted may not have closed the old socket.
-        tokio::select! {
-            cause = read_stream(sh, Box::new(r)) => {
-                uninstall(sh).await;
-                link_lost(sh, &format!("client {peer}: {cause}"));
-                sh.set_state(LinkState::Listening);
-                accepted = listener.accept().await;
-            }
-            next = listener.accept() => {
-                tracing::info!("{}: a new client replaces {peer}", sh.url);
-                uninstall(sh).await;
-                accepted = next;
-            }
-        }
-    }
-}
-
-async fn serve_udp(sh: &Shared, socket: UdpSocket, fixed: Option<SocketAddr>) -> String {
-    let socket = Arc::new(socket);
-    *sh.local_addr.lock().unwrap() = socket.local_addr().ok();
-    install(
-        sh,
-        Sink::Udp {
-            socket: socket.clone(),
-            fixed,
-        },
-    )
-    .await;
-    sh.set_state(if fixed.is_some() {
-        LinkState::Up
-    } else {
-        LinkState::Listening
-    });
-    tracing::info!(
-        "{}: bound to {}",
-        sh.url,
-        socket
-            .local_addr()
-            .map(|a| a.to_string())
-            .unwrap_or_default()
-    );
-    let mut scanner = FrameScanner::new();
-    let mut prev = ScanCounters::default();
-    let mut buf = vec![0u8; 65536];
-    let mut consecutive_errors = 0u32;
-    loop {
-        let (n, from) = match socket.recv_from(&mut buf).await {
-            Ok(x) => x,
-            // ICMP "port unreachable" surfaces here on some systems: not fatal for UDP.
-            Err(e) if consecutive_errors < 100 => {
-                consecutive_errors += 1;
-                tracing::debug!("{}: receive error: {e}", sh.url);
-                continue;
-            }
-            Err(e) => {
-                uninstall(sh).await;
-                return format!("receive keeps failing: {e}");
-            }
-        };
-        consecutive_errors = 0;
-        scanner.push(&buf[..n]);
-        let mut valid = false;
-        while let Some(frame) = scanner.next_frame() {
-            valid |= sh.deliver(frame);
-        }
-        scanner.discard_partial();
-        sh.account(scanner.counters(), &mut prev);
-        if fixed.is_none() && valid {
-            // Only a peer that sent a valid frame may take over the reply address.
-            let mut peer = sh.udp_peer.lock().unwrap();
-            if *peer != Some(from) {
-                tracing::info!("{}: replying to {from}", sh.url);
-                *peer = Some(from);
-                drop(peer);
-                sh.set_state(LinkState::Up);
-            }
-        }
+        Delivery::Delivered { autopilot }
     }
 }

@@ -17,15 +17,16 @@
 //! the CRC that makes a false resync in garbage practically impossible, and one corrupt timestamp
 //! cannot condemn the rest of a file. Frames that are valid MAVLink but hold an enum value the
 //! `mavlink` crate's dialect lacks (ArduPlane 3.10 acknowledges SET_MODE with
-//! COMMAND_ACK.command = 11, no MAV_CMD) cannot be decoded by the crate and are reported as
-//! undecodable; pymavlink, which does not check enums, shows them. Signatures of signed frames
-//! are kept (see [`TlogRecord::frame_range`]) but not verified (no key).
+//! COMMAND_ACK.command = 11, no MAV_CMD) are kept when the message is one groundcam reads,
+//! with a stand-in for the value ([`crate::link::lenient`]; the record's frame bytes keep the
+//! true one) and counted in the report; other such frames are reported as undecodable.
+//! pymavlink, which does not check enums, shows them all. Signatures of signed frames are kept
+//! (see [`TlogRecord::frame_range`]) but not verified (no key).
 //!
 //! Two readers share one decoder: [`TlogSlice`] iterates over bytes in memory (a whole file read
 //! with [`read_file`]), [`TlogReader`] streams from any `Read` with a fixed buffer. The
 //! [`writer`](super::tlog_writer) is in its own module.
 
-use std::fmt;
 use std::fs::File;
 use std::io::Read;
 use std::path::Path;
@@ -75,117 +76,12 @@ impl TlogRecord {
     }
 }
 
-/// Why a range of bytes was skipped (the reason at the range's first byte).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum SkipReason {
-    /// The byte after the timestamp is no MAVLink start marker (0xFE/0xFD).
-    NoMarker,
-    /// A v2 frame with incompatibility flags other than "signed".
-    UnsupportedFlags(u8),
-    /// A message id the ardupilotmega dialect does not define.
-    UnknownMessage(u32),
-    /// The CRC does not match (corrupt or torn record).
-    BadCrc(u32),
-    /// CRC valid but the payload does not decode (e.g. an invalid enum value).
-    Undecodable(u32),
-    /// The record's length runs into the next valid record or past the end of the data.
-    Overrun,
-}
-
-impl fmt::Display for SkipReason {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            SkipReason::NoMarker => write!(f, "no MAVLink start marker after the timestamp"),
-            SkipReason::UnsupportedFlags(x) => {
-                write!(f, "unsupported MAVLink 2 incompat_flags 0x{x:02x}")
-            }
-            SkipReason::UnknownMessage(id) => write!(f, "unknown message id {id}"),
-            SkipReason::BadCrc(id) => write!(f, "CRC mismatch (message id {id}; corrupt or torn)"),
-            SkipReason::Undecodable(id) => write!(f, "message id {id} does not decode"),
-            SkipReason::Overrun => write!(f, "torn record (its length runs past the data)"),
-        }
-    }
-}
-
-/// A range of bytes the reader skipped.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct SkippedRange {
-    /// File offset of the first skipped byte.
-    pub offset: u64,
-    /// Number of bytes skipped.
-    pub len: u64,
-    /// Why the record at `offset` was rejected.
-    pub reason: SkipReason,
-}
-
-/// What a read found: record counts, skipped ranges, a truncated tail.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
-pub struct TlogReport {
-    /// Bytes examined.
-    pub bytes: u64,
-    /// Valid records decoded.
-    pub records: u64,
-    /// Number of skipped ranges.
-    pub skipped_ranges: u64,
-    /// Total bytes in skipped ranges.
-    pub skipped_bytes: u64,
-    /// The first [`MAX_REPORTED_RANGES`] skipped ranges.
-    pub skipped: Vec<SkippedRange>,
-    /// A last record cut short by the end of the data: (offset, bytes present).
-    pub truncated_tail: Option<(u64, u64)>,
-    /// Valid records whose timestamp is more than three days from the previous record's
-    /// (a corrupt timestamp, or a logger clock reset).
-    pub time_jumps: u64,
-}
-
-impl TlogReport {
-    /// Whether every byte belonged to a valid record.
-    pub fn is_clean(&self) -> bool {
-        self.skipped_ranges == 0 && self.truncated_tail.is_none()
-    }
-
-    fn skip(&mut self, range: SkippedRange) {
-        self.skipped_ranges += 1;
-        self.skipped_bytes += range.len;
-        if self.skipped.len() < MAX_REPORTED_RANGES {
-            self.skipped.push(range);
-        }
-    }
-}
-
-impl fmt::Display for TlogReport {
-    /// One line: "N records in B bytes; S bytes skipped in K ranges (first at offset O: why);
-    /// truncated last record at offset T (L bytes)".
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{} records in {} bytes", self.records, self.bytes)?;
-        if let Some(first) = self.skipped.first() {
-            write!(
-                f,
-                "; {} bytes skipped in {} ranges (first at offset {}: {})",
-                self.skipped_bytes, self.skipped_ranges, first.offset, first.reason
-            )?;
-        }
-        if self.time_jumps > 0 {
-            write!(
-                f,
-                "; {} timestamp jumps of more than 3 days",
-                self.time_jumps
-            )?;
-        }
-        if let Some((offset, len)) = self.truncated_tail {
-            write!(
-                f,
-                "; truncated last record at offset {offset} ({len} bytes)"
-            )?;
-        }
-        Ok(())
-    }
-}
+pub use super::tlog_report::{SkipReason, SkippedRange, TlogReport};
 
 /// Outcome of decoding at one position.
 #[allow(clippy::large_enum_variant)] // moved once per record; boxing would allocate each time
 enum Decoded {
-    Record(TlogRecord),
+    Record(TlogRecord, Option<crate::link::lenient::Substitution>),
     Invalid(SkipReason),
     /// More bytes are needed to decide.
     Incomplete,
@@ -246,16 +142,19 @@ fn decode_at(buf: &[u8], offset: u64) -> Decoded {
         return Decoded::Invalid(reason);
     }
     let payload = &frame[header_len..crc_at];
-    match MavMessage::parse(version, msgid, payload) {
-        Ok(message) => Decoded::Record(TlogRecord {
-            t_us,
-            offset,
-            len: (8 + frame_len) as u16,
-            version,
-            signed,
-            header,
-            message,
-        }),
+    match crate::link::lenient::parse(version, msgid, payload) {
+        Ok((message, sub)) => Decoded::Record(
+            TlogRecord {
+                t_us,
+                offset,
+                len: (8 + frame_len) as u16,
+                version,
+                signed,
+                header,
+                message,
+            },
+            sub,
+        ),
         Err(mavlink::error::ParserError::UnknownMessage { .. }) => {
             Decoded::Invalid(SkipReason::UnknownMessage(msgid))
         }
@@ -292,7 +191,7 @@ impl Scanner {
         loop {
             let offset = base + pos as u64;
             match decode_at(&buf[pos..], offset) {
-                Decoded::Record(rec) => {
+                Decoded::Record(rec, sub) => {
                     let plausible = match self.plausible(&rec, &buf[pos + rec.len as usize..]) {
                         Some(p) => p,
                         None if at_eof => false,
@@ -308,6 +207,10 @@ impl Scanner {
                         }
                         self.last_t_us = Some(rec.t_us);
                         self.report.records += 1;
+                        if let Some(sub) = sub {
+                            self.report.substituted += 1;
+                            self.report.first_substitution.get_or_insert((offset, sub));
+                        }
                         let len = rec.len as usize;
                         return Scan::Record(rec, pos + len);
                     }
@@ -358,7 +261,7 @@ impl Scanner {
             return Some(true);
         }
         match decode_at(rest, 0) {
-            Decoded::Record(next) => Some(next.t_us.abs_diff(rec.t_us) <= RESYNC_TIME_WINDOW_US),
+            Decoded::Record(next, _) => Some(next.t_us.abs_diff(rec.t_us) <= RESYNC_TIME_WINDOW_US),
             Decoded::Invalid(_) => Some(false),
             Decoded::Incomplete => None,
         }
