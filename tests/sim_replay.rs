@@ -177,3 +177,62 @@ fn sim_short_then_replay_of_a_generated_log() {
     );
     assert!(records(&dir.path().join("replay.tlog")) > 100);
 }
+
+/// A scenario flown on simulated time with `settings`; the tracking score and the report.
+fn fly_fast(name: &str, settings: &Settings) -> groundcam::app::sim::SimReport {
+    let dir = tempfile::tempdir().unwrap();
+    let scenario = Scenario::embedded(name).unwrap();
+    simulate(
+        &scenario,
+        settings,
+        dir.path(),
+        LandingClock::Simulated,
+        &mut std::io::sink(),
+    )
+    .unwrap()
+}
+
+#[test]
+fn birds_crossing_next_to_the_drone_never_reach_the_autopilot() {
+    let r = fly_fast("short-birds", &Settings::default());
+    let t = r.tracking.expect("simulated time keeps the frame log");
+    eprintln!(
+        "short-birds: {:?}, integrity {:?}, coverage {:.3}",
+        t, r.score.integrity, r.score.coverage
+    );
+    // The threat was there: a bird within 50 px of the drone while GNSS was lost.
+    assert!(t.closest_bird_px.is_some_and(|d| d < 50.0), "{t:?}");
+    assert_eq!(t.bird_frames, 0, "a bird held the primary track");
+    assert_eq!(t.sent_off_drone, 0, "an estimate off the drone was sent");
+    assert_eq!(r.score.integrity.violations, 0, "{:?}", r.score.integrity);
+    assert!(r.score.coverage >= 0.85, "coverage {}", r.score.coverage);
+}
+
+#[test]
+fn started_with_gnss_lost_beside_swaying_foliage_nothing_off_the_drone_is_sent() {
+    let r = fly_fast("short-foliage-restart", &Settings::default());
+    let t = r.tracking.expect("simulated time keeps the frame log");
+    eprintln!(
+        "short-foliage-restart: {t:?}, integrity {:?}",
+        r.score.integrity
+    );
+    assert_eq!(t.sent_off_drone, 0, "an estimate off the drone was sent");
+    assert_eq!(r.score.integrity.violations, 0, "{:?}", r.score.integrity);
+    assert!(
+        t.first_after_visible_s.is_some_and(|s| s <= 3.0),
+        "first estimate {:?} s after the drone was visible",
+        t.first_after_visible_s
+    );
+    // Counter-check: with the integrity gate opened wide (any σ, any motion, no proving)
+    // the same start-up sends the swaying crown's positions, tens of metres off.
+    let mut loose = Settings::default();
+    loose.integrity.gate_sigmas = 100.0;
+    loose.integrity.height_sigma_m = 100.0;
+    loose.integrity.prove_frames = 1;
+    loose.integrity.max_speed_mps = 200.0;
+    loose.integrity.max_accel_mps2 = 100.0;
+    loose.integrity.volume_margin_m = 1000.0;
+    let r = fly_fast("short-foliage-restart", &loose);
+    let t = r.tracking.unwrap();
+    assert!(t.sent_off_drone > 0, "{t:?}");
+}

@@ -29,7 +29,8 @@ pub fn estimator_for(path: &Path, settings: &Settings) -> crate::Result<(Estimat
         Some(origin),
         settings.smoother.clone(),
         settings.bridge.ned_convention,
-    );
+    )
+    .with_image(file.image.width, file.image.height);
     Ok((est, file))
 }
 

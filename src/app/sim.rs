@@ -87,6 +87,8 @@ pub struct TrackingScore {
     /// First estimate received in the first outage, seconds after the drone was first
     /// visible to the bridge in it (the bridge may start after the outage began).
     pub first_after_visible_s: Option<f64>,
+    /// Closest a bird or insect came to the drone in the image during the first outage, px.
+    pub closest_bird_px: Option<f64>,
 }
 
 /// A measurement farther than this from the drone's true centroid (px), or than half its
@@ -113,9 +115,19 @@ fn tracking_score(
         t.bird_frames += to_bird.is_some_and(|b| b < to_drone) as u64;
         t.sent_off_drone += (r.decision == FrameDecision::Sent) as u64;
     }
+    let in_outage = |f: &&FrameTruth| f.t_s >= outage.0 && f.t_s < outage.1;
+    t.closest_bird_px = truth
+        .iter()
+        .filter(in_outage)
+        .filter_map(|f| {
+            let (d, b) = (f.drone_px?, f.nearest_bird_px?);
+            Some((d.0 - b.0).hypot(d.1 - b.1))
+        })
+        .min_by(f64::total_cmp);
     let visible = truth
         .iter()
-        .find(|f| f.visible && f.t_s >= outage.0 && f.t_s < outage.1)
+        .filter(in_outage)
+        .find(|f| f.visible)
         .map(|f| f.t_s);
     t.first_after_visible_s = visible.and_then(|v| {
         vision_rx_s
@@ -146,8 +158,13 @@ pub fn load_scenario(arg: Option<&str>) -> Result<Scenario> {
         .unwrap_or(arg)
         .to_string();
     Scenario::embedded(&name).ok_or_else(|| {
+        let names: Vec<&str> = crate::sitl::scenario::EMBEDDED
+            .iter()
+            .map(|e| e.0)
+            .collect();
         Error::Usage(format!(
-            "scenario {arg}: no such file, and no embedded scenario of that name (default, short)"
+            "scenario {arg}: no such file, and no embedded scenario of that name ({})",
+            names.join(", ")
         ))
     })
 }

@@ -21,7 +21,7 @@ use crate::integrity::{
 use crate::link::apm::MavMessage;
 use crate::link::settings::GnssSettings;
 use crate::link::vision_sender::{SenderCounters, SkipReason};
-use crate::link::{PositionSample, VehicleView, VisionSender};
+use crate::link::{GeoPoint, PositionSample, VehicleView, VisionSender};
 use crate::regress::{Attitude, Observation};
 use crate::tracking::{ImagePrior, TrackObservation};
 
@@ -71,6 +71,9 @@ pub enum FrameDecision {
     NoOrigin,
     /// The sender held it back (GNSS good, stale, rate cap, ...).
     Held(SkipReason),
+    /// The model and the autopilot cannot belong together (its EKF origin is farther from
+    /// the model's site than `integrity.max_site_distance_m`): nothing is sent.
+    Incompatible,
     /// Sent.
     Sent,
 }
@@ -89,6 +92,8 @@ pub struct BridgeCore {
     prior: Option<ImagePrior>,
     refusing: Option<(u64, Refusal)>,
     decision: FrameDecision,
+    /// The EKF origin last judged, and whether it is too far from the site.
+    origin_checked: Option<(GeoPoint, bool)>,
 }
 
 /// Frame period assumed before two frames have been seen, µs (25 fps).
@@ -110,7 +115,53 @@ impl BridgeCore {
             prior: None,
             refusing: None,
             decision: FrameDecision::NoTrack,
+            origin_checked: None,
         }
+    }
+
+    /// Refuse a camera whose frames (`width`×`height` px) are not the model's: its
+    /// self-calibrated camera and size cues hold for the image it was trained on only.
+    pub fn check_source(&self, width: u32, height: u32) -> crate::Result<()> {
+        match self.estimator.image() {
+            Some((w, h)) if (w, h) != (width, height) => Err(crate::Error::bad_input(
+                "camera",
+                format!(
+                    "frames are {width}x{height} px but the model was trained on {w}x{h} px: \
+                     train a model on this camera's images (or record at {w}x{h})"
+                ),
+            )),
+            _ => Ok(()),
+        }
+    }
+
+    /// Whether the autopilot's EKF origin is too far from the model's site for the two to
+    /// belong together (logged once per origin).
+    fn origin_too_far(&mut self, origin: Option<GeoPoint>) -> bool {
+        let (Some(o), Some(site)) = (origin, self.site.as_ref()) else {
+            return false;
+        };
+        if let Some((_, far)) = self.origin_checked.filter(|(seen, _)| *seen == o) {
+            return far;
+        }
+        let d = site.ned(&crate::geo::Geodetic::new(
+            o.lat_deg,
+            o.lon_deg,
+            o.alt_msl_m,
+        ));
+        let limit = self.gate.settings().max_site_distance_m;
+        let far = d.x.hypot(d.y) > limit;
+        if far {
+            tracing::error!(
+                "the autopilot's EKF origin ({:.6}, {:.6}) is {:.0} km from the model's site: \
+                 they cannot belong together (integrity.max_site_distance_m = {limit} m); \
+                 nothing is sent",
+                o.lat_deg,
+                o.lon_deg,
+                d.x.hypot(d.y) / 1000.0
+            );
+        }
+        self.origin_checked = Some((o, far));
+        far
     }
 
     /// What became of the last frame.
@@ -159,6 +210,11 @@ impl BridgeCore {
             None => GateContext::default(),
         };
         self.decision = FrameDecision::NoTrack;
+        if self.origin_too_far(view.origin) {
+            self.decision = FrameDecision::Incompatible;
+            self.prior = None;
+            return None;
+        }
         let out = obs.and_then(|o| self.decide(now_us, o, view, &ctx));
         if obs.is_none() {
             let lost = self
@@ -305,4 +361,96 @@ fn attitude_at(view: &VehicleView, t_us: i64) -> Option<Attitude> {
 
 fn to_array(v: Vector3<f64>) -> [f64; 3] {
     [v.x, v.y, v.z]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geo::GeoOrigin;
+    use crate::link::vehicle::{Stamped, VehiclePosition};
+    use crate::regress::{fit, RegressorKind, TrainData};
+    use crate::smooth::SmootherSettings;
+    use crate::synth::{synthesise, Noise, SynthSpec};
+
+    fn core() -> BridgeCore {
+        let s = Settings::default();
+        let (t, _) = synthesise(&SynthSpec::paper(1500, 2, Noise::Pixel));
+        let m = fit(
+            RegressorKind::Best,
+            &s.regression,
+            &s.training,
+            false,
+            TrainData {
+                obs: &t.observations(),
+                labels: &t.labels(),
+                times: &t.times(),
+                image: Some((1440, 1080)),
+            },
+        )
+        .unwrap();
+        let est = Estimator::new(
+            m,
+            Some(GeoOrigin::new(47.0, 8.0, 500.0)),
+            SmootherSettings::default(),
+            crate::geo::autopilot::NedConvention::ArduPilot,
+        )
+        .with_image(1440, 1080);
+        BridgeCore::new(&s, est)
+    }
+
+    fn obs(t_us: i64) -> TrackObservation {
+        TrackObservation {
+            t_us,
+            frame: 0,
+            u: 720.0,
+            v: 500.0,
+            area: 300.0,
+            w: 20,
+            h: 15,
+            track: 1,
+        }
+    }
+
+    #[test]
+    fn a_camera_of_another_size_than_the_model_is_refused() {
+        let c = core();
+        assert!(c.check_source(1440, 1080).is_ok());
+        let e = c.check_source(320, 240).unwrap_err();
+        assert_eq!(e.exit_code(), 2, "{e}");
+        assert!(e.to_string().contains("320x240"), "{e}");
+    }
+
+    #[test]
+    fn an_ekf_origin_thousands_of_km_from_the_site_stops_everything() {
+        let mut c = core();
+        let here = GeoPoint {
+            lat_deg: 47.0,
+            lon_deg: 8.0,
+            alt_msl_m: 500.0,
+        };
+        let far = GeoPoint {
+            lat_deg: -33.0,
+            lon_deg: 151.0,
+            alt_msl_m: 10.0,
+        };
+        let view = |origin: GeoPoint| VehicleView {
+            origin: Some(origin),
+            position: Some(Stamped {
+                t_us: 0,
+                value: VehiclePosition {
+                    lat_deg: 47.0,
+                    lon_deg: 8.0,
+                    alt_msl_m: 510.0,
+                    relative_alt_m: 10.0,
+                    vel_ned_mps: [0.0; 3],
+                },
+            }),
+            ..Default::default()
+        };
+        c.on_frame(0, 0, Some(&obs(0)), &view(far));
+        assert_eq!(c.last_decision(), FrameDecision::Incompatible);
+        // Counter-check: the same frame with the EKF origin at the site is judged on.
+        c.on_frame(40_000, 40_000, Some(&obs(40_000)), &view(here));
+        assert_ne!(c.last_decision(), FrameDecision::Incompatible);
+    }
 }

@@ -40,6 +40,7 @@ pub struct Estimator {
     convention: NedConvention,
     to_ekf: Option<(GeoPoint, SiteToEkf)>,
     last_track: Option<u64>,
+    image: Option<(u32, u32)>,
 }
 
 impl Estimator {
@@ -58,7 +59,20 @@ impl Estimator {
             convention,
             to_ekf: None,
             last_track: None,
+            image: None,
         }
+    }
+
+    /// The image size (width, height, pixels) the model was trained on: its self-calibrated
+    /// camera and size cues hold for that image only.
+    pub fn with_image(mut self, width: u32, height: u32) -> Self {
+        self.image = Some((width, height));
+        self
+    }
+
+    /// The model's image size, when known.
+    pub fn image(&self) -> Option<(u32, u32)> {
+        self.image
     }
 
     /// Forget the smoother state (the track was lost).

@@ -88,6 +88,7 @@ pub async fn run_bridge<L: AutopilotLink>(
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     ticker.tick().await;
     tokio::pin!(shutdown);
+    let mut fatal: Option<Error> = None;
     loop {
         tokio::select! {
             ev = rx.recv() => {
@@ -95,6 +96,10 @@ pub async fn run_bridge<L: AutopilotLink>(
                 match ev {
                     VisionEvent::Opened(info) => {
                         tracing::info!("camera {}: {}x{} at {:?} fps", info.name, info.width, info.height, info.fps);
+                        if let Err(e) = core.check_source(info.width, info.height) {
+                            fatal = Some(e);
+                            break;
+                        }
                     }
                     VisionEvent::End { stats, error } => {
                         report.source = stats;
@@ -150,6 +155,9 @@ pub async fn run_bridge<L: AutopilotLink>(
     camera
         .join()
         .map_err(|_| Error::Runtime("the camera thread panicked".into()))?;
+    if let Some(e) = fatal {
+        return Err(e);
+    }
     report.sender = core.sender_counters();
     report.refusals = core.refusals();
     report.latency = LatencyMs::from_us(&latency_all);

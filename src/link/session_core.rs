@@ -134,7 +134,7 @@ impl SessionCore {
                     // report them.
                     self.last_good_accuracy_m = self.tracker.gps_raw().and_then(|r| {
                         let (h, v) = (r.value.h_acc, r.value.v_acc);
-                        (h > 0 && v > 0).then(|| (h as f64 * 1e-3, v as f64 * 1e-3))
+                        (h > 0 && v > 0).then_some((h as f64 * 1e-3, v as f64 * 1e-3))
                     });
                 }
                 None

@@ -125,6 +125,10 @@ pub struct Renderer {
     radiance: Vec<f32>,
 }
 
+/// One distractor rasterized: its layers as (coverage, opacity), whether it is in front of
+/// the drone, and its radiance.
+type DistractorLayers = (Vec<(Coverage, f32)>, bool, f32);
+
 impl Renderer {
     /// A renderer for `camera` over `backdrop`; `seed` drives the noise.
     pub fn new(
@@ -207,7 +211,7 @@ impl Renderer {
         });
         // Each distractor as layers of (coverage, opacity), and whether it is in front.
         let drone_depth = drone_cov.as_ref().map(|d| d.2);
-        let bird_cov: Vec<(Vec<(Coverage, f32)>, bool, f32)> = birds
+        let bird_cov: Vec<DistractorLayers> = birds
             .iter()
             .map(|b| {
                 let layers = b

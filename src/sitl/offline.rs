@@ -190,6 +190,7 @@ pub fn fly_offline<V: SimVehicle>(
     };
     let mut pipeline = VisionPipeline::new(&settings.vision, &settings.tracking);
     let mut core = BridgeCore::new(settings, estimator);
+    core.check_source(source.info().width, source.info().height)?;
     let mut report = BridgeReport::default();
     let (mut latency, mut processing) = (Vec::new(), Vec::new());
     let mut frames = Vec::new();

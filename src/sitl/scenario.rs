@@ -36,6 +36,14 @@ pub const EMBEDDED: &[(&str, &str)] = &[
         "northwest",
         include_str!("../../sitl/scenarios/northwest.toml"),
     ),
+    (
+        "short-birds",
+        include_str!("../../sitl/scenarios/short-birds.toml"),
+    ),
+    (
+        "short-foliage-restart",
+        include_str!("../../sitl/scenarios/short-foliage-restart.toml"),
+    ),
 ];
 
 /// One simulated test flight.
