@@ -299,7 +299,7 @@ pub enum BenchKind {
     /// The bridge's capture → VISION_POSITION_ESTIMATE written latency on one core, on a
     /// simulated landing at 1440x1080, 25 fps.
     Bridge(BenchBridgeArgs),
-    /// The integrity targets on randomized scenes (pads 15-120 m away, birds, insects,
+    /// The integrity targets on randomized scenes (pads 20-120 m away, birds, insects,
     /// foliage, exposure steps), each flown with the bridge running, restarted after GNSS
     /// loss, and started over a hovering drone; a tuning half and a held-out half of seeds.
     Integrity(BenchIntegrityArgs),

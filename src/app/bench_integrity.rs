@@ -118,7 +118,10 @@ pub fn failures(r: &SceneRow) -> Vec<String> {
         return f;
     }
     if r.violations > 0 {
-        f.push(format!("{} estimates off the drone", r.violations));
+        f.push(format!(
+            "{} sent beyond max(5 m, 4σ) of the truth",
+            r.violations
+        ));
     }
     if r.sent_off_drone > 0 {
         f.push(format!(
@@ -235,7 +238,7 @@ fn summary(half: &str, rows: &[&SceneRow]) {
     }
     let n_hp = hp.len();
     println!(
-        "{half}: {n} runs, {failing} miss a target | estimates off the drone {violations}, sent from off-drone tracks {off}, bird-primary frames {birds} | coverage min {:.1} % | first estimate after the drone is visible: worst {worst_first:.2} s | horizontal p95 median {:.2} m, worst {:.2} m",
+        "{half}: {n} runs, {failing} miss a target | sent beyond max(5 m, 4σ) {violations}, sent from off-drone tracks {off}, bird-primary frames {birds} | coverage min {:.1} % | first estimate after the drone is visible: worst {worst_first:.2} s | horizontal p95 median {:.2} m, worst {:.2} m",
         100.0 * min_cov,
         hp[n_hp / 2],
         hp[n_hp - 1],

@@ -1,5 +1,5 @@
 //! Randomized, seeded test scenes for the integrity bench: a ground camera, a landing pad
-//! 15–120 m from it, an approach from any side, the collection flight planned by the rule
+//! 20–120 m from it, an approach from any side, the collection flight planned by the rule
 //! the README gives field crews (a survey at three heights over the pad and the approach,
 //! plus one rehearsal of the approach beside its line), distractors near the drone
 //! (birds, insects, foliage at the horizon, exposure steps) and one of three ways the
@@ -61,11 +61,20 @@ struct Layout {
 }
 
 fn layout(rng: &mut ChaCha8Rng) -> Layout {
-    loop {
-        let range = pick(rng, 15.0, 120.0);
+    // The range is drawn once and the rest is drawn again until the flight fits the view: a
+    // near pad leaves fewer approach directions inside the lens, and redrawing the range with
+    // them would leave the bench with almost no pads under 50 m.
+    let range = pick(rng, MIN_PAD_RANGE_M, 120.0);
+    for attempt in 0.. {
         let az = pick(rng, -30.0, 30.0).to_radians();
         let pad = [range * az.cos(), range * az.sin(), 0.0];
-        let dir = az + pick(rng, 0.0, std::f64::consts::TAU);
+        // After many misses (a near pad), approach along the line of sight, where a short
+        // approach always fits.
+        let dir = if attempt < 2000 {
+            az + pick(rng, 0.0, std::f64::consts::TAU)
+        } else {
+            az + pick(rng, -0.3, 0.3)
+        };
         let len = pick(rng, 25.0, 40.0);
         let height = pick(rng, 8.0, 16.0);
         let from = [pad[0] + len * dir.cos(), pad[1] + len * dir.sin(), -height];
@@ -87,8 +96,12 @@ fn layout(rng: &mut ChaCha8Rng) -> Layout {
             };
         }
     }
+    unreachable!("the attempts are unbounded")
 }
 
+/// Nearest pad, metres: closer than about 18 m the survey around pad and approach (±8 m)
+/// cannot fit a 75° lens from a camera on the ground.
+const MIN_PAD_RANGE_M: f64 = 20.0;
 /// Largest azimuth of any part of the flight off the pad's direction, radians (a 70–80°
 /// lens frames it).
 const MAX_OFF_AXIS_RAD: f64 = 0.65;
@@ -308,5 +321,28 @@ mod tests {
             }
         }
         assert!(!TUNING_SEEDS.contains(HELD_OUT_SEEDS.start()));
+    }
+}
+
+#[cfg(test)]
+mod range_tests {
+    use super::*;
+
+    /// Pads spread over the whole range: rejecting near layouts by redrawing the range skewed
+    /// the bench to pads beyond 60 m (none of the first 20 seeds came nearer).
+    #[test]
+    fn pad_ranges_cover_near_and_far_sites() {
+        let ranges: Vec<f64> = (1..=60u64)
+            .map(|seed| {
+                let mut rng = ChaCha8Rng::seed_from_u64(seed);
+                let l = layout(&mut rng);
+                l.pad[0].hypot(l.pad[1])
+            })
+            .collect();
+        let near = ranges.iter().filter(|&&r| r < 50.0).count();
+        assert!(ranges
+            .iter()
+            .all(|&r| (MIN_PAD_RANGE_M..=120.0).contains(&r)));
+        assert!(near >= 9, "{near} of 60 pads nearer than 50 m: {ranges:?}");
     }
 }
