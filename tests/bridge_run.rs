@@ -7,14 +7,14 @@ mod common;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use common::fake_autopilot::{ApTransport, FakeAutopilot, FakeAutopilotConfig};
+use common::fake_autopilot::{ApTransport, FakeAutopilot, FakeAutopilotConfig, VehicleFix};
 use groundcam::app::run::source_factory;
 use groundcam::bridge::{run_bridge, BridgeOptions, Estimator};
 use groundcam::clock::{SharedClock, SystemClock};
 use groundcam::config::Settings;
 use groundcam::features::{FeatureRow, FeatureTable};
 use groundcam::geo::autopilot::NedConvention;
-use groundcam::geo::GeoOrigin;
+use groundcam::geo::{GeoOrigin, Geodetic, LocalNed};
 use groundcam::link::{apm, GnssState, LinkOptions, LinkUrl, MavLink, Session, SessionConfig};
 use groundcam::regress::{fit, RegressorKind, TrainData};
 use groundcam::sim::{TestFlight, TestFlightSpec};
@@ -96,9 +96,44 @@ async fn estimates_flow_when_gnss_is_lost_and_only_then() {
         NedConvention::Exact,
     );
 
+    // The fake vehicle reports where the rendered drone is (as its GNSS-aided EKF would): the
+    // integrity gate checks every estimate against the vehicle's own position and height.
+    let play_start = Arc::new(std::sync::Mutex::new(None::<Instant>));
+    let speed = 2.0;
+    let vehicle = {
+        let site = LocalNed::new(Geodetic::new(ORIGIN.0, ORIGIN.1, ORIGIN.2));
+        let track: Vec<Vector3<f64>> = truth
+            .iter()
+            .map(|t| {
+                t.drone
+                    .as_ref()
+                    .map_or(Vector3::zeros(), |d| d.pose.position)
+            })
+            .collect();
+        let (start, fps) = (play_start.clone(), spec.fps);
+        Arc::new(move |now: Instant| {
+            let video_s = start.lock().unwrap().map_or(0.0, |s| {
+                now.saturating_duration_since(s).as_secs_f64() * speed
+            });
+            let i = ((video_s * fps) as usize).min(track.len() - 2);
+            let p = track[i];
+            let v = (track[i + 1] - p) * fps;
+            let g = site.geodetic(&p);
+            VehicleFix {
+                lat_deg: g.lat_deg,
+                lon_deg: g.lon_deg,
+                alt_msl_m: g.alt_m,
+                relative_alt_m: -p.z,
+                vel_ned_mps: [v.x, v.y, v.z],
+            }
+        }) as common::fake_autopilot::VehicleAt
+    };
     let ap = FakeAutopilot::start(
         ApTransport::UdpIn("127.0.0.1:0".parse().unwrap()),
-        FakeAutopilotConfig::default(),
+        FakeAutopilotConfig {
+            vehicle: Some(vehicle),
+            ..FakeAutopilotConfig::default()
+        },
     )
     .await;
     ap.set_fix(apm::GpsFixType::GPS_FIX_TYPE_RTK_FIXED);
@@ -123,7 +158,7 @@ async fn estimates_flow_when_gnss_is_lost_and_only_then() {
     .unwrap();
 
     // Play at 2× real time; lose the fix 5 s (wall) in.
-    let speed = 2.0;
+    *play_start.lock().unwrap() = Some(Instant::now());
     let factory = source_factory(Some(video.clone()), None, speed, clock.clone()).unwrap();
     let lost_at = Arc::new(std::sync::Mutex::new(None::<(Instant, u64)>));
     let (ap_ref, lost) = (&ap, lost_at.clone());

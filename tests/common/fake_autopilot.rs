@@ -56,6 +56,25 @@ pub struct FakeAutopilotConfig {
     pub origin: Option<apm::GPS_GLOBAL_ORIGIN_DATA>,
     /// Sign outgoing frames and require signed incoming ones.
     pub signing_key: Option<[u8; 32]>,
+    /// Where the vehicle is at an instant (GLOBAL_POSITION_INT); `None` keeps it parked at
+    /// the default origin, 12 m up.
+    pub vehicle: Option<VehicleAt>,
+}
+
+/// The vehicle's position at an instant, as its GLOBAL_POSITION_INT reports it.
+pub type VehicleAt = Arc<dyn Fn(Instant) -> VehicleFix + Send + Sync>;
+
+/// One GLOBAL_POSITION_INT's worth of vehicle state.
+#[derive(Debug, Clone, Copy)]
+pub struct VehicleFix {
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    /// Altitude above mean sea level, metres.
+    pub alt_msl_m: f64,
+    /// Height above home, metres.
+    pub relative_alt_m: f64,
+    /// Velocity north, east, down, m/s.
+    pub vel_ned_mps: [f64; 3],
 }
 
 impl Default for FakeAutopilotConfig {
@@ -77,6 +96,7 @@ impl Default for FakeAutopilotConfig {
                 time_usec: 0,
             }),
             signing_key: None,
+            vehicle: None,
         }
     }
 }
@@ -592,16 +612,32 @@ fn periodic(shared: &Shared, sim: &mut Sim) -> Vec<MavMessage> {
                 yaw: 1.25,
                 ..Default::default()
             })),
-            GLOBAL_POSITION_INT => Some(MavMessage::GLOBAL_POSITION_INT(
-                apm::GLOBAL_POSITION_INT_DATA {
-                    time_boot_ms: boot_ms,
-                    lat: 473_977_419,
-                    lon: 85_455_938,
-                    alt: 500_000,
-                    relative_alt: 12_000,
-                    ..Default::default()
-                },
-            )),
+            GLOBAL_POSITION_INT => {
+                Some(MavMessage::GLOBAL_POSITION_INT(match &shared.cfg.vehicle {
+                    None => apm::GLOBAL_POSITION_INT_DATA {
+                        time_boot_ms: boot_ms,
+                        lat: 473_977_419,
+                        lon: 85_455_938,
+                        alt: 500_000,
+                        relative_alt: 12_000,
+                        ..Default::default()
+                    },
+                    Some(at) => {
+                        let f = at(now);
+                        apm::GLOBAL_POSITION_INT_DATA {
+                            time_boot_ms: boot_ms,
+                            lat: (f.lat_deg * 1e7).round() as i32,
+                            lon: (f.lon_deg * 1e7).round() as i32,
+                            alt: (f.alt_msl_m * 1e3).round() as i32,
+                            relative_alt: (f.relative_alt_m * 1e3).round() as i32,
+                            vx: (f.vel_ned_mps[0] * 100.0).round() as i16,
+                            vy: (f.vel_ned_mps[1] * 100.0).round() as i16,
+                            vz: (f.vel_ned_mps[2] * 100.0).round() as i16,
+                            hdg: u16::MAX,
+                        }
+                    }
+                }))
+            }
             EKF_STATUS_REPORT => Some(MavMessage::EKF_STATUS_REPORT(apm::EKF_STATUS_REPORT_DATA {
                 flags: apm::EkfStatusFlags::EKF_ATTITUDE | apm::EkfStatusFlags::EKF_POS_HORIZ_ABS,
                 ..Default::default()

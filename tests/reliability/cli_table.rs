@@ -25,6 +25,7 @@ fn every_defect_of_the_sweep_exits_as_the_contract_says() {
         cycle,
         empty_avi,
         blank,
+        small,
         session,
         bad_url_cfg,
         collect_out,
@@ -308,6 +309,12 @@ fn every_defect_of_the_sweep_exits_as_the_contract_says() {
             "replay, timestamps scrambled",
             replay(&s(&scrambled), &[]),
             &["scrambled.tlog: the timestamps jump by more than 3 days"],
+        ),
+        row(
+            "run, frames of another size than the model's",
+            &["run", "--model", &bs, "--video", &s(&small), "--mavlink", udp],
+            2,
+            &["camera: frames are 64x48 px but the model was trained on 1440x1080 px"],
         ),
         rrow(
             "replay, nothing scoreable",

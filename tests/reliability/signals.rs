@@ -100,7 +100,8 @@ fn replay_fixture(d: &std::path::Path) -> (String, String, String) {
     let log = d.join("flight.tlog");
     write_flight_tlog(&log, 30.0, true, &|t| t);
     let video = d.join("blank.avi");
-    blank_video(&video, 25, 64, 48);
+    // The models' image size: another size is refused before the first frame.
+    blank_video(&video, 25, 1440, 1080);
     let s = |p: &std::path::Path| p.to_str().unwrap().to_string();
     (s(&log), s(&video), s(&model))
 }
@@ -138,7 +139,7 @@ fn run_and_collect_stop_cleanly_on_sigterm_and_the_video_keeps_its_index() {
     let d = dir.path();
     let (_, _, model) = replay_fixture(d);
     let long = d.join("long.avi");
-    blank_video(&long, 500, 320, 240);
+    blank_video(&long, 500, 1440, 1080);
     let long = long.to_str().unwrap();
 
     let mut r = start(&[

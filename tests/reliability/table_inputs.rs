@@ -103,7 +103,10 @@ pub struct Inputs {
     pub empty: String,
     pub cycle: String,
     pub empty_avi: PathBuf,
+    /// Ten grey frames at the models' image size (1440×1080).
     pub blank: PathBuf,
+    /// Ten grey frames of 64×48 px: another camera than the models were trained on.
+    pub small: PathBuf,
     pub session: PathBuf,
     pub bad_url_cfg: PathBuf,
     pub collect_out: PathBuf,
@@ -205,7 +208,9 @@ pub fn make() -> Inputs {
     let empty_avi = d.join("empty.avi");
     std::fs::write(&empty_avi, b"").unwrap();
     let blank = d.join("blank.avi");
-    blank_video(&blank, 10, 64, 48);
+    blank_video(&blank, 10, 1440, 1080);
+    let small = d.join("small.avi");
+    blank_video(&small, 10, 64, 48);
     let session = d.join("session");
     write_session(&session, 60.0);
     let f = session.join("features.csv");
@@ -244,6 +249,7 @@ pub fn make() -> Inputs {
         cycle,
         empty_avi,
         blank,
+        small,
         session,
         bad_url_cfg,
         collect_out,
