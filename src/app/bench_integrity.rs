@@ -44,6 +44,16 @@ pub struct SceneRow {
     pub horizontal_p95_m: f64,
     pub vertical_p95_m: f64,
     pub refused: u64,
+    /// The vehicle's own estimate (EKF3 model) in the outage: horizontal and vertical p95,
+    /// largest horizontal error, m; ExtNav samples the EKF's gate rejected; position resets
+    /// and the largest, m; posTimeouts plus EKF failsafes.
+    pub ekf_horizontal_p95_m: f64,
+    pub ekf_vertical_p95_m: f64,
+    pub ekf_max_m: f64,
+    pub ekf_rejections: u64,
+    pub ekf_resets: u64,
+    pub ekf_largest_reset_m: f64,
+    pub ekf_timeouts: u64,
     /// Why the run could not be flown (training refused the collection, say): nothing was
     /// sent, which is safe, but no target is met.
     pub error: Option<String>,
@@ -85,6 +95,13 @@ fn row(half: &'static str, seed: u64, variant: Variant, range: f64, r: &SimRepor
         horizontal_p95_m: r.score.metrics.horizontal_p95,
         vertical_p95_m: r.score.metrics.axes.d.p95,
         refused: r.refused.total(),
+        ekf_horizontal_p95_m: r.vehicle_estimate.horizontal_p95_m,
+        ekf_vertical_p95_m: r.vehicle_estimate.vertical_p95_m,
+        ekf_max_m: r.vehicle_estimate.horizontal_max_m,
+        ekf_rejections: r.vehicle_estimate.gate_rejections,
+        ekf_resets: r.vehicle_estimate.resets.len() as u64,
+        ekf_largest_reset_m: r.vehicle_estimate.largest_reset_m,
+        ekf_timeouts: r.vehicle_estimate.pos_timeouts + r.vehicle_estimate.failsafes,
         error: None,
     }
 }
@@ -106,6 +123,13 @@ fn failed_row(half: &'static str, seed: u64, variant: Variant, range: f64, e: St
         horizontal_p95_m: f64::NAN,
         vertical_p95_m: f64::NAN,
         refused: 0,
+        ekf_horizontal_p95_m: f64::NAN,
+        ekf_vertical_p95_m: f64::NAN,
+        ekf_max_m: f64::NAN,
+        ekf_rejections: 0,
+        ekf_resets: 0,
+        ekf_largest_reset_m: 0.0,
+        ekf_timeouts: 0,
         error: Some(e),
     }
 }
@@ -186,7 +210,7 @@ fn print_row(r: &SceneRow) {
     let opt = |x: Option<f64>| x.map_or("  -  ".to_string(), |t| format!("{t:5.2}"));
     let f = failures(r);
     println!(
-        "{:8} {:>6} {:8} {:6.1} {:5} {:7.2} {:6.1} {} {} {:5} {:5} {:5} {:6.2} {:6.2} {:5}  {}",
+        "{:8} {:>6} {:8} {:6.1} {:5} {:7.2} {:6.1} {} {} {:5} {:5} {:5} {:6.2} {:6.2} {:5} | {:6.2} {:6.2} {:6.2} {:5} {:5} {:6.2} {:5}  {}",
         r.half,
         r.seed,
         r.variant.name(),
@@ -202,6 +226,13 @@ fn print_row(r: &SceneRow) {
         r.horizontal_p95_m,
         r.vertical_p95_m,
         r.refused,
+        r.ekf_horizontal_p95_m,
+        r.ekf_vertical_p95_m,
+        r.ekf_max_m,
+        r.ekf_rejections,
+        r.ekf_resets,
+        r.ekf_largest_reset_m,
+        r.ekf_timeouts,
         if f.is_empty() {
             "ok".to_string()
         } else {
@@ -234,11 +265,32 @@ fn summary(half: &str, rows: &[&SceneRow]) {
         hp.push(f64::NAN);
     }
     let n_hp = hp.len();
+    let mut ekf: Vec<f64> = rows
+        .iter()
+        .map(|r| r.ekf_horizontal_p95_m)
+        .filter(|x| x.is_finite())
+        .collect();
+    ekf.sort_by(f64::total_cmp);
+    if ekf.is_empty() {
+        ekf.push(f64::NAN);
+    }
+    let rejections: u64 = rows.iter().map(|r| r.ekf_rejections).sum();
+    let timeouts: u64 = rows.iter().map(|r| r.ekf_timeouts).sum();
+    let resets: u64 = rows.iter().map(|r| r.ekf_resets).sum();
+    let largest_reset = rows
+        .iter()
+        .map(|r| r.ekf_largest_reset_m)
+        .fold(0.0, f64::max);
     println!(
         "{half}: {n} runs, {failing} miss a target | estimates off the drone {violations}, sent from off-drone tracks {off}, bird-primary frames {birds} | coverage min {:.1} % | first estimate after the drone is visible: worst {worst_first:.2} s | horizontal p95 median {:.2} m, worst {:.2} m",
         100.0 * min_cov,
         hp[n_hp / 2],
         hp[n_hp - 1],
+    );
+    println!(
+        "{half} vehicle EKF3 model: horizontal p95 median {:.2} m, worst {:.2} m | gate rejections {rejections} | position resets {resets} (largest {largest_reset:.2} m) | posTimeouts + failsafes {timeouts}",
+        ekf[ekf.len() / 2],
+        ekf[ekf.len() - 1],
     );
 }
 
@@ -262,7 +314,8 @@ pub fn run(args: &BenchIntegrityArgs, settings: &Settings) -> anyhow::Result<()>
         Variant::ALL.len(),
         args.jobs
     );
-    println!("half       seed variant  range   viol  maxerr  cover first  visib  bird   off  sent   hp95   vp95  refus  targets");
+    println!("half       seed variant  range   viol  maxerr  cover first  visib  bird   off  sent   hp95   vp95 refus | ekfh95 ekfv95 ekfmax rejct reset maxrst tmout  targets");
+    println!("(hp95/vp95: what was sent; ekf*: the vehicle's own EKF3-model estimate in the outage, its gate rejections, position resets, posTimeouts + failsafes)");
     let queue = Mutex::new(jobs.into_iter());
     let rows = Mutex::new(Vec::new());
     let error = Mutex::new(None);

@@ -39,7 +39,7 @@ use crate::session::{SessionInfo, SessionPaths};
 use crate::sitl::autopilot::SimAutopilot;
 use crate::sitl::offline::{fly_offline, FrameRecord, OfflineSetup};
 use crate::sitl::scenario::Scenario;
-use crate::sitl::score::{score, RunScore, ScoreInput};
+use crate::sitl::score::{score, score_vehicle, RunScore, ScoreInput, VehicleEstimateScore};
 use crate::sitl::trajectory::Phase;
 use crate::sitl::vehicle::{run_offline, write_tlog};
 use crate::sitl::world::{FrameTruth, Timing, World, WorldSource};
@@ -51,6 +51,9 @@ pub struct SimReport {
     pub scenario: String,
     #[serde(flatten)]
     pub score: RunScore,
+    /// What the vehicle made of them: its EKF3 model's estimate against the truth in the
+    /// outage, gate rejections, resets, timeouts, yaw fusion.
+    pub vehicle_estimate: VehicleEstimateScore,
     /// The regressor's own positions (before the 3D smoother) against the same truth, for
     /// the frames whose estimate was sent.
     pub metrics_unsmoothed: Metrics,
@@ -247,6 +250,9 @@ pub fn simulate(
         },
         |t, origin| Some(vehicle.truth_in_ekf(t, origin)),
     );
+    let vehicle_estimate = score_vehicle(&vehicle.ekf_logs(), &outages, |t| {
+        vehicle.truth(t).position_ned_m
+    });
     let origin = vehicle.origin();
     let (mut raw, mut smooth, mut truth, mut t_s) = (vec![], vec![], vec![], vec![]);
     if let Some(o) = origin {
@@ -302,6 +308,7 @@ pub fn simulate(
     let report = SimReport {
         scenario: scenario.name.clone(),
         score: run,
+        vehicle_estimate,
         metrics_unsmoothed: metrics(&raw, &truth, None),
         bridge_latency_ms: LatencyPair {
             p50: landing.bridge.latency.p50,
@@ -614,6 +621,37 @@ pub fn print_report(r: &SimReport, w: &mut dyn std::io::Write) -> std::io::Resul
         100.0 * i.sigma_coverage[2],
         r.refused.total(),
         r.refused.summary()
+    )?;
+    let ve = &r.vehicle_estimate;
+    writeln!(
+        w,
+        "  vehicle's estimate (EKF3 model) in the outage: horizontal p95 {:.2} m, vertical p95 {:.2} m, max {:.2} m | ExtNav fused {}, gate rejections {} (most in 1 s: {})",
+        ve.horizontal_p95_m,
+        ve.vertical_p95_m,
+        ve.horizontal_max_m,
+        ve.extnav_fused,
+        ve.gate_rejections,
+        ve.max_rejections_per_s
+    )?;
+    let causes: Vec<String> = ve
+        .resets
+        .iter()
+        .map(|x| format!("{:?} {:.2} m", x.cause, x.moved_m))
+        .collect();
+    writeln!(
+        w,
+        "  vehicle's EKF: {} position resets ({}) | posTimeout {}, EKF failsafe {} | yaw fused from the message: {} ({} stored{})",
+        ve.resets.len(),
+        if causes.is_empty() { "none".to_string() } else { causes.join(", ") },
+        ve.pos_timeouts,
+        ve.failsafes,
+        if ve.yaw_fused > 0 { "yes" } else { "no" },
+        ve.yaw_stored,
+        if ve.yaw_fused > 0 {
+            format!(", {} fused, heading error up to {:.1}°", ve.yaw_fused, ve.yaw_fused_max_error_deg)
+        } else {
+            String::new()
+        }
     )?;
     let u = &r.metrics_unsmoothed;
     writeln!(

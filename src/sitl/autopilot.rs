@@ -2,12 +2,19 @@
 //! telemetry an ArduCopter streams about a truth trajectory, answers a companion's commands,
 //! and records what the companion sends.
 //!
+//! It navigates on a model of EKF3 ([`super::ekf3_model`], parameters `[autopilot.ekf3]`)
+//! fed by its own simulated IMU, receiver and barometer ([`super::autopilot_sensors`]) and by
+//! every VISION_POSITION_ESTIMATE and source-set command the companion sends: the model gates,
+//! fuses, resets and times out as EKF3 does, and its estimate is what the vehicle reports.
+//!
 //! Streams (rates from `[autopilot.rates_hz]`, changed by MAV_CMD_SET_MESSAGE_INTERVAL):
 //! HEARTBEAT (quadrotor, ArduPilotMega, armed while flying, AUTO or LAND), GPS_RAW_INT (RTK
 //! fixed, degraded in outage windows by [`super::gnss`]), GLOBAL_POSITION_INT (the EKF's
-//! estimate: truth + correlated noise, drifting while it dead-reckons through an outage),
-//! ATTITUDE, EKF_STATUS_REPORT (GPS-glitch flag in outages), SYSTEM_TIME, GPS_GLOBAL_ORIGIN
-//! (once when the origin is set, and on request). Commands: see [`super::responder`].
+//! estimate: truth + correlated noise while it navigates on good GNSS; the EKF model's
+//! estimate inside outages and whenever its horizontal source is not GPS), ATTITUDE,
+//! EKF_STATUS_REPORT (flags and test ratios from the EKF model: the GPS-glitch flag only while
+//! GPS is the horizontal source), SYSTEM_TIME, GPS_GLOBAL_ORIGIN (once when the origin is set,
+//! and on request). Commands: see [`super::responder`].
 //!
 //! Field knowledge modelled:
 //! - The EKF origin is set from GNSS at the first good fix after boot, at the vehicle's
@@ -21,19 +28,20 @@
 //! Times: vehicle µs since the flight start; `time_boot_ms` counts from the last boot
 //! (`boot_s` before the start at first). Randomness ([`super::noise`]) is seeded by the
 //! scenario and a pure function of time: what a message says at an instant does not depend on
-//! what the bridge asked for before, so a run is reproducible given the seed.
+//! what the bridge asked for before (stream requests), only on what it sent that the EKF uses
+//! (estimates, source sets), so a run is reproducible given the seed and the bridge.
 
 use std::sync::Arc;
 
 use mavlink::MavHeader;
 use nalgebra::Vector3;
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 
 pub use super::autopilot_config::AutopilotConfig;
 use super::autopilot_config::OriginMode;
+use super::autopilot_sensors::SimSensors;
+use super::ekf3_model::{Ekf3Model, ExtNavInput};
 use super::gnss::{outage_at, GnssOutage, HeldFix};
-use super::noise::{stream_seed, GaussMarkov};
+use super::noise::GaussMarkov;
 use super::responder::{respond, CommandTarget, Effect, Interval, GPS_GLOBAL_ORIGIN_ID};
 use super::scenario::Scenario;
 use super::trajectory::{TruthSource, TruthState};
@@ -84,11 +92,15 @@ pub struct SimAutopilot {
     /// Unit wander of a degraded GNSS fix, scaled by its accuracy.
     gps_wander: GaussMarkov,
     last_gps_us: Option<u64>,
-    drift_dirs: Vec<f64>,
     held: Option<HeldFix>,
     end_us: u64,
     record: BridgeRecord,
     reboots: Vec<u64>,
+    /// The EKF3 model the vehicle navigates on, and the sensors it reads.
+    ekf: Ekf3Model,
+    sensors: SimSensors,
+    /// Logs of the EKF models before each reboot.
+    ekf_history: Vec<super::ekf3_model::Ekf3Log>,
 }
 
 impl std::fmt::Debug for SimAutopilot {
@@ -118,14 +130,25 @@ impl SimAutopilot {
             .collect();
         let site = LocalNed::new(cfg.site);
         let home = site.geodetic(&truth.truth(0.0).position_ned_m);
-        let mut dir_rng = ChaCha8Rng::seed_from_u64(stream_seed(cfg.seed, 0xd1f7));
-        let drift_dirs = cfg
-            .outages
-            .iter()
-            .map(|_| dir_rng.gen_range(-std::f64::consts::PI..std::f64::consts::PI))
-            .collect();
         let end_us = ((truth.duration_s() + cfg.autopilot.linger_s) * 1e6) as u64;
+        let sensors = SimSensors::new(
+            truth.clone(),
+            cfg.seed,
+            cfg.outages.clone(),
+            cfg.gnss.clone(),
+            &cfg.autopilot.ekf3,
+        );
+        let t0 = truth.truth(0.0);
+        let ekf = Ekf3Model::new(
+            cfg.autopilot.ekf3.clone(),
+            0,
+            t0.position_ned_m,
+            t0.velocity_ned_mps,
+        );
         SimAutopilot {
+            ekf,
+            sensors,
+            ekf_history: Vec::new(),
             boot_at_us: -(cfg.autopilot.boot_s * 1e6) as i64,
             reboot_at_us: cfg.autopilot.reboot_at_s.map(|s| (s * 1e6) as u64),
             silent_until_us: 0,
@@ -153,7 +176,6 @@ impl SimAutopilot {
                 200_000,
             ),
             last_gps_us: None,
-            drift_dirs,
             held: None,
             end_us,
             record: BridgeRecord::default(),
@@ -206,6 +228,25 @@ impl SimAutopilot {
     /// Vehicle µs of every reboot so far.
     pub fn reboots(&self) -> &[u64] {
         &self.reboots
+    }
+
+    /// The EKF model the vehicle navigates on now (since the last reboot).
+    pub fn ekf(&self) -> &Ekf3Model {
+        &self.ekf
+    }
+
+    /// The EKF logs of the whole run: one per boot, oldest first, the current one last.
+    pub fn ekf_logs(&self) -> Vec<&super::ekf3_model::Ekf3Log> {
+        self.ekf_history
+            .iter()
+            .chain(std::iter::once(self.ekf.log()))
+            .collect()
+    }
+
+    /// Does the EKF model drive the reported estimate at `t_us` (GNSS lost, or the EKF on
+    /// another horizontal source)? Outside, the vehicle reports its GNSS-aided estimate.
+    pub(super) fn ekf_drives_estimate(&self, t_us: u64) -> bool {
+        self.in_outage(t_us) || self.ekf.posxy_source() != super::ekf3_model::source::GPS
     }
 
     /// The outage windows.
@@ -294,6 +335,18 @@ impl SimAutopilot {
         self.source_set_log.push((t_us, 1));
         self.held = None;
         self.last_gps_us = None;
+        // EKF3 starts again, aligned on GNSS, on source set 1.
+        let s = self.truth.truth(t_us as f64 * 1e-6);
+        let old = std::mem::replace(
+            &mut self.ekf,
+            Ekf3Model::new(
+                self.cfg.autopilot.ekf3.clone(),
+                t_us,
+                s.position_ned_m,
+                s.velocity_ned_mps,
+            ),
+        );
+        self.ekf_history.push(old.log().clone());
     }
 
     fn emit(&mut self, t_us: u64, message: MavMessage, out: &mut Vec<Outgoing>) {
@@ -336,7 +389,7 @@ impl SimAutopilot {
             GPS_RAW_INT => self.gps_raw(t_us),
             ATTITUDE => Some(self.attitude(t_us)),
             GLOBAL_POSITION_INT => Some(self.global_position(t_us)),
-            EKF_STATUS_REPORT => Some(self.ekf_status(t_s)),
+            EKF_STATUS_REPORT => Some(self.ekf_status()),
             GPS_GLOBAL_ORIGIN_ID => self.origin.map(|o| {
                 MavMessage::GPS_GLOBAL_ORIGIN(apm::GPS_GLOBAL_ORIGIN_DATA {
                     latitude: (o.lat_deg * 1e7).round() as i32,
@@ -369,6 +422,7 @@ impl SimAutopilot {
                 }
             }
             Effect::SetSourceSet(set) => {
+                self.ekf.set_source_set(set);
                 self.source_set = set;
                 self.source_set_log.push((t_us, set));
             }
@@ -422,6 +476,7 @@ impl SimVehicle for SimAutopilot {
                     let s = &mut self.streams[i];
                     s.next_due += s.interval_us.expect("only enabled streams are due");
                     let id = s.id;
+                    self.ekf.advance(t, &mut self.sensors);
                     self.maybe_set_origin(t, out);
                     if let Some(m) = self.build(id, t) {
                         self.emit(t, m, out);
@@ -442,6 +497,7 @@ impl SimVehicle for SimAutopilot {
         if now_us < self.silent_until_us {
             return; // rebooting: nobody listens
         }
+        self.ekf.advance(now_us, &mut self.sensors);
         let header: MavHeader = frame.header();
         self.record.heard.push(Heard {
             t_us: now_us,
@@ -458,6 +514,7 @@ impl SimVehicle for SimAutopilot {
                 self.origin,
                 self.source_set,
             ));
+            self.take_in_vision(now_us, v);
         }
         let resp = respond(&*self, &header, message);
         for m in resp.replies {
@@ -466,6 +523,33 @@ impl SimVehicle for SimAutopilot {
         for e in resp.effects {
             self.apply(now_us, e, out);
         }
+    }
+}
+
+impl SimAutopilot {
+    /// A VISION_POSITION_ESTIMATE into the EKF model, its position from the EKF-origin frame
+    /// into site NED (without an origin EKF3 uses none of it).
+    fn take_in_vision(&mut self, now_us: u64, v: &apm::VISION_POSITION_ESTIMATE_DATA) {
+        let Some(origin) = self.origin else {
+            return;
+        };
+        let ned = Vector3::new(v.x as f64, v.y as f64, v.z as f64);
+        let position = if ned.iter().all(|c| c.is_finite()) {
+            self.site
+                .ned(&EkfFrame::new(origin, NedConvention::ArduPilot).geodetic(&ned))
+        } else {
+            ned
+        };
+        let true_yaw = self.truth.truth(now_us as f64 * 1e-6).yaw_rad;
+        self.ekf.on_extnav(&ExtNavInput {
+            arrival_us: now_us,
+            usec: v.usec,
+            position,
+            attitude_rad: [v.roll, v.pitch, v.yaw],
+            covariance: v.covariance,
+            reset_counter: v.reset_counter,
+            yaw_error_rad: v.yaw as f64 - true_yaw,
+        });
     }
 }
 

@@ -1,9 +1,11 @@
 //! How a simulated autopilot is configured: the scenario's `[autopilot]` section (identity,
-//! boot time, EKF origin rule, noise, reboot, stream rates) and [`AutopilotConfig`], everything
+//! boot time, EKF origin rule, noise, reboot, stream rates, the EKF3 model's parameters
+//! `[autopilot.ekf3]`: ArduPilot's defaults unless set) and [`AutopilotConfig`], everything
 //! [`super::autopilot::SimAutopilot`] needs besides the truth.
 
 use serde::{Deserialize, Serialize};
 
+pub use super::ekf3_model::Ekf3Params;
 use super::gnss::{GnssOutage, ReceiverQuality};
 use super::scenario::Scenario;
 use crate::geo::Geodetic;
@@ -43,6 +45,8 @@ pub struct AutopilotSection {
     pub linger_s: f64,
     /// Stream rates at boot, Hz (0 = off until requested).
     pub rates_hz: StreamRates,
+    /// `[autopilot.ekf3]`: the EKF3 model's ArduPilot parameters and simulated sensors.
+    pub ekf3: Ekf3Params,
 }
 
 impl Default for AutopilotSection {
@@ -60,6 +64,7 @@ impl Default for AutopilotSection {
             reboot_silence_s: 2.0,
             linger_s: 1.0,
             rates_hz: StreamRates::default(),
+            ekf3: Ekf3Params::default(),
         }
     }
 }

@@ -3,9 +3,7 @@
 
 use super::{SimAutopilot, ATTITUDE, GPS_RAW_INT};
 use crate::link::apm::{self, EkfStatusFlags, MavMessage};
-use crate::sitl::gnss::{
-    degrade_ekf_status, degrade_gps_raw, healthy_ekf_flags, outage_at, HeldFix,
-};
+use crate::sitl::gnss::{degrade_gps_raw, healthy_ekf_flags, outage_at, HeldFix};
 use crate::sitl::noise::white;
 use crate::sitl::trajectory::{wrap_pi, Phase};
 use nalgebra::Vector3;
@@ -105,30 +103,24 @@ impl SimAutopilot {
         Some(MavMessage::GPS_RAW_INT(m))
     }
 
-    /// The EKF's position error: correlated noise plus the dead-reckoning drift of outages.
+    /// The GNSS-aided EKF's position error (correlated noise) while it navigates on RTK.
     fn ekf_error(&mut self, t_us: u64) -> Vector3<f64> {
-        let t_s = t_us as f64 * 1e-6;
-        let mut drift = Vector3::zeros();
-        for (o, dir) in self.cfg.outages.iter().zip(&self.drift_dirs) {
-            let dist = if t_s < o.start_s {
-                0.0
-            } else if t_s < o.end_s {
-                o.profile.ekf_drift_mps * (t_s - o.start_s)
-            } else {
-                // GNSS back: the EKF pulls the estimate in within about a second.
-                o.profile.ekf_drift_mps * (o.end_s - o.start_s) * (-(t_s - o.end_s)).exp()
-            };
-            drift += Vector3::new(dir.cos(), dir.sin(), 0.0) * dist;
-        }
-        self.ekf_noise.at(t_us) + drift
+        self.ekf_noise.at(t_us)
     }
 
     pub(super) fn global_position(&mut self, t_us: u64) -> MavMessage {
         let t_s = t_us as f64 * 1e-6;
         let truth = self.truth.truth(t_s);
-        let err = self.ekf_error(t_us);
-        let g = self.site.geodetic(&(truth.position_ned_m + err));
-        let v = truth.velocity_ned_mps;
+        let (p, v) = if self.ekf_drives_estimate(t_us) {
+            // GCS_Common.cpp:6026-6045: the AHRS (EKF) location and velocity, stale or not.
+            self.ekf.output(t_us, &mut self.sensors)
+        } else {
+            (
+                truth.position_ned_m + self.ekf_error(t_us),
+                truth.velocity_ned_mps,
+            )
+        };
+        let g = self.site.geodetic(&p);
         let cm = |x: f64| (x * 100.0).round().clamp(-32_767.0, 32_767.0) as i16;
         MavMessage::GLOBAL_POSITION_INT(apm::GLOBAL_POSITION_INT_DATA {
             time_boot_ms: self.time_boot_ms(t_us),
@@ -159,14 +151,35 @@ impl SimAutopilot {
         })
     }
 
-    pub(super) fn ekf_status(&self, t_s: f64) -> MavMessage {
+    pub(super) fn ekf_status(&self) -> MavMessage {
+        // The model's flags (AP_NavEKF3_Control.cpp:760-790) and test ratios
+        // (AP_NavEKF3_Outputs.cpp:493-505, sent by send_status_report).
+        let st = self.ekf.status();
+        let mut flags = healthy_ekf_flags();
+        if !st.horiz_pos_abs {
+            flags.remove(
+                EkfStatusFlags::EKF_POS_HORIZ_ABS
+                    | EkfStatusFlags::EKF_PRED_POS_HORIZ_ABS
+                    | EkfStatusFlags::EKF_POS_HORIZ_REL
+                    | EkfStatusFlags::EKF_PRED_POS_HORIZ_REL,
+            );
+        }
+        if !st.horiz_vel {
+            flags.remove(EkfStatusFlags::EKF_VELOCITY_HORIZ);
+        }
+        if st.const_pos_mode {
+            flags.insert(EkfStatusFlags::EKF_CONST_POS_MODE);
+        }
+        if st.gps_glitching {
+            flags.insert(EkfStatusFlags::EKF_GPS_GLITCHING);
+        }
         let mut e = apm::EKF_STATUS_REPORT_DATA {
-            velocity_variance: 0.02,
-            pos_horiz_variance: 0.01,
+            velocity_variance: st.vel_variance as f32,
+            pos_horiz_variance: st.pos_variance as f32,
             pos_vert_variance: 0.02,
             compass_variance: 0.03,
             terrain_alt_variance: 0.0,
-            flags: healthy_ekf_flags(),
+            flags,
             airspeed_variance: 0.0,
         };
         if self.origin.is_none() {
@@ -175,9 +188,6 @@ impl SimAutopilot {
                 | EkfStatusFlags::EKF_VELOCITY_VERT
                 | EkfStatusFlags::EKF_POS_VERT_ABS
                 | EkfStatusFlags::EKF_CONST_POS_MODE;
-        }
-        if let Some((o, since)) = outage_at(&self.cfg.outages, t_s) {
-            degrade_ekf_status(&mut e, &o.profile, since);
         }
         MavMessage::EKF_STATUS_REPORT(e)
     }

@@ -1,6 +1,7 @@
 use super::*;
 use crate::link::apm::{EkfStatusFlags, GpsFixType, MavCmd, MavResult};
 use crate::link::framing::FrameScanner;
+use crate::sitl::ekf3_model::ResetCause;
 use crate::sitl::gnss::OutageProfile;
 use crate::sitl::trajectory::Phase;
 use crate::sitl::vehicle::run_offline;
@@ -137,21 +138,21 @@ fn telemetry_matches_the_truth() {
             MavMessage::GLOBAL_POSITION_INT(g) => {
                 let p = site.ned(&Geodetic::from_mavlink(g.lat, g.lon, g.alt));
                 let err = p - truth.position_ned_m;
-                // EKF noise, plus the outage's drift (0.3 m/s) while it lasts and as it decays.
-                let since_end = (f.due_us as f64 - o_end as f64) * 1e-6;
-                let drift = if in_outage {
-                    0.3 * (f.due_us - o_start) as f64 * 1e-6
-                } else if since_end >= 0.0 {
-                    0.3 * (o_end - o_start) as f64 * 1e-6 * (-since_end).exp()
+                // EKF noise with GNSS; in the outage (nobody sends estimates) the EKF model
+                // dead-reckons on its IMU: the bias (σ 0.05 m/s²) it could not learn and the
+                // velocity error it had, growing with the square of the time.
+                let since = (f.due_us as f64 - o_start as f64) * 1e-6;
+                let allowed = if in_outage {
+                    0.2 + 0.2 * since + 0.1 * since * since
                 } else {
-                    0.0
+                    0.12
                 };
-                let allowed = 0.12 + drift * 1.001;
                 assert!(err.norm() < allowed, "{err:?} at {t_s}");
                 assert_eq!(g.time_boot_ms as u64, (f.due_us + 40_000_000) / 1000);
                 let v = truth.velocity_ned_mps;
-                assert!((g.vx as f64 / 100.0 - v.x).abs() <= 0.006);
-                assert!((g.vz as f64 / 100.0 - v.z).abs() <= 0.006);
+                let vtol = if in_outage { 0.2 + 0.2 * since } else { 0.006 };
+                assert!((g.vx as f64 / 100.0 - v.x).abs() <= vtol, "{g:?} at {t_s}");
+                assert!((g.vz as f64 / 100.0 - v.z).abs() <= vtol, "{g:?} at {t_s}");
                 let height = -truth.position_ned_m.z - 0.2;
                 assert!(
                     (g.relative_alt as f64 / 1000.0 - height).abs() < allowed,
@@ -165,12 +166,19 @@ fn telemetry_matches_the_truth() {
                 assert!(dyaw.abs() < 0.01);
             }
             MavMessage::EKF_STATUS_REPORT(e) => {
-                assert_eq!(
-                    e.flags.contains(EkfStatusFlags::EKF_GPS_GLITCHING),
-                    in_outage,
-                    "at {t_s}"
-                );
+                // The fix is lost, not glitching: EKF3's checks stop with the fix and the
+                // flag stays as it was (AP_NavEKF3_Measurements.cpp:569-574).
+                assert!(!e.flags.contains(EkfStatusFlags::EKF_GPS_GLITCHING));
                 assert!(e.flags.contains(EkfStatusFlags::EKF_ATTITUDE));
+                // 7 s without a position: posTimeout (the horizon lags 0.22 s).
+                let since = (f.due_us as f64 - o_start as f64) * 1e-6;
+                if !(6.9..7.5).contains(&since) {
+                    assert_eq!(
+                        e.flags.contains(EkfStatusFlags::EKF_POS_HORIZ_ABS),
+                        !in_outage || since < 7.0,
+                        "at {t_s}"
+                    );
+                }
             }
             MavMessage::SYSTEM_TIME(s) => {
                 assert_eq!(s.time_unix_usec, 1_749_988_800_000_000 + f.due_us);
@@ -541,4 +549,150 @@ fn what_the_bridge_asks_for_does_not_change_later_telemetry() {
         }
     }
     assert!(compared > 200, "{compared}");
+}
+
+/// A VPE of the true position at `t_us` (EKF frame) plus `jump`, NaN attitude.
+fn vpe_at(ap: &SimAutopilot, t_us: u64, jump: Vector3<f64>, reset_counter: u8) -> MavMessage {
+    let p = ap.truth_in_ekf(t_us as f64 * 1e-6, ap.origin().unwrap()) + jump;
+    let mut covariance = [0.0f32; 21];
+    (covariance[0], covariance[6], covariance[11]) = (0.09, 0.09, 0.25);
+    MavMessage::VISION_POSITION_ESTIMATE(apm::VISION_POSITION_ESTIMATE_DATA {
+        usec: 7_000_000_000 + t_us,
+        x: p.x as f32,
+        y: p.y as f32,
+        z: p.z as f32,
+        roll: f32::NAN,
+        pitch: f32::NAN,
+        yaw: f32::NAN,
+        covariance,
+        reset_counter,
+    })
+}
+
+/// The short flight to `o_start + 0.3 s`, switched to source set 2 then, estimates of the
+/// truth at 25 Hz for 3 s, then `jump` with `counter` for 0.4 s. The reported position's error
+/// (GLOBAL_POSITION_INT) at the end.
+fn fly_with_estimates(jump: Vector3<f64>, counter: u8) -> (SimAutopilot, Vector3<f64>) {
+    let mut ap = vehicle(|_| {});
+    let (o_start, _) = outage_window(&ap);
+    let mut t = o_start + 300_000;
+    run_offline(&mut ap, t);
+    send(
+        &mut ap,
+        t,
+        command(MavCmd::MAV_CMD_SET_EKF_SOURCE_SET, 2.0, 0.0),
+    );
+    let mut last_position = None;
+    for k in 0..85 {
+        t += 40_000;
+        let mut out = run_offline(&mut ap, t);
+        let (j, c) = if k < 75 {
+            (Vector3::zeros(), 0)
+        } else {
+            (jump, counter)
+        };
+        let m = vpe_at(&ap, t - 4_000, j, c);
+        out.extend(send(&mut ap, t, m));
+        if k == 84 {
+            // Nothing more sent while the fusion horizon (216 ms behind) catches up.
+            out.extend(run_offline(&mut ap, t + 400_000));
+        }
+        for o in out {
+            if let MavMessage::GLOBAL_POSITION_INT(g) = &o.message {
+                last_position = Some((o.due_us, g.clone()));
+            }
+        }
+    }
+    let (at, g) = last_position.expect("GLOBAL_POSITION_INT streams at 10 Hz");
+    let site = LocalNed::new(short().site_origin());
+    let p = site.ned(&Geodetic::from_mavlink(g.lat, g.lon, g.alt));
+    let err = p - ap.truth(at as f64 * 1e-6).position_ned_m;
+    (ap, err)
+}
+
+#[test]
+fn the_vehicle_reports_its_ekf_estimate_fused_from_the_bridges_estimates() {
+    let (ap, err) = fly_with_estimates(Vector3::zeros(), 0);
+    assert!(err.xy().norm() < 0.3, "{err:?}");
+    let log = ap.ekf().log();
+    assert!(log.extnav_fused >= 84, "{}", log.extnav_fused);
+    assert!(log.extnav_rejected_us.is_empty());
+    // The switch reset the position to the first sample; NaN attitude: no yaw stored.
+    assert_eq!(log.resets.len(), 1);
+    assert_eq!(log.resets[0].cause, ResetCause::SourceToExtNav);
+    assert_eq!(log.yaw_stored, 0);
+}
+
+#[test]
+fn a_bird_jump_sent_with_a_reset_moves_the_vehicle_and_without_it_is_gated_out() {
+    let bird = Vector3::new(8.0, 3.0, 0.0);
+    let (ap, err) = fly_with_estimates(bird, 1);
+    assert!((err.xy() - bird.xy()).norm() < 0.5, "{err:?}");
+    let causes: Vec<ResetCause> = ap.ekf().log().resets.iter().map(|r| r.cause).collect();
+    assert_eq!(
+        causes,
+        vec![ResetCause::SourceToExtNav, ResetCause::ResetCounter]
+    );
+    // No counter step: every bird sample is rejected by EK3_POS_I_GATE and the vehicle stays
+    // on the drone.
+    let (ap, err) = fly_with_estimates(bird, 0);
+    assert!(err.xy().norm() < 0.3, "{err:?}");
+    assert_eq!(ap.ekf().log().extnav_rejected_us.len(), 10);
+    assert_eq!(ap.ekf().log().resets.len(), 1);
+}
+
+fn glitch_flags(switch: bool) -> Vec<(u64, bool)> {
+    // A degraded 3D fix (speed accuracy 5 m/s) instead of a lost one.
+    let mut ap = vehicle(|s| s.gnss_outages[0].fix_type = 3);
+    let (o_start, _) = outage_window(&ap);
+    let mut frames = run_offline(&mut ap, o_start + 3_000_000);
+    let mut t = o_start + 3_000_000;
+    if switch {
+        frames.extend(send(
+            &mut ap,
+            t,
+            command(MavCmd::MAV_CMD_SET_EKF_SOURCE_SET, 2.0, 0.0),
+        ));
+    }
+    for _ in 0..75 {
+        t += 40_000;
+        frames.extend(run_offline(&mut ap, t));
+        if switch {
+            let m = vpe_at(&ap, t - 4_000, Vector3::zeros(), 0);
+            frames.extend(send(&mut ap, t, m));
+        }
+    }
+    of(&frames, EKF_STATUS_REPORT)
+        .into_iter()
+        .filter(|o| o.due_us >= o_start)
+        .map(|o| match &o.message {
+            MavMessage::EKF_STATUS_REPORT(e) => (
+                o.due_us - o_start,
+                e.flags.contains(EkfStatusFlags::EKF_GPS_GLITCHING),
+            ),
+            _ => unreachable!(),
+        })
+        .collect()
+}
+
+#[test]
+fn the_glitch_flag_clears_after_the_switch_to_extnav() {
+    let with = glitch_flags(true);
+    let without = glitch_flags(false);
+    // Raised within the first 3 s of the bad fix, on GPS, in both.
+    assert!(with.iter().any(|&(t, g)| t < 3_000_000 && g), "{with:?}");
+    // After the switch (3 s): cleared in the next report; without it, still raised.
+    assert!(
+        with.iter()
+            .filter(|(t, _)| *t >= 3_300_000)
+            .all(|(_, g)| !g),
+        "{with:?}"
+    );
+    assert!(
+        without
+            .iter()
+            .filter(|(t, _)| *t >= 3_300_000)
+            .all(|(_, g)| *g),
+        "{without:?}"
+    );
 }

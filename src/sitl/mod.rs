@@ -48,7 +48,9 @@
 
 pub mod autopilot;
 pub mod autopilot_config;
+pub mod autopilot_sensors;
 pub mod distractors;
+pub mod ekf3_model;
 pub mod flight;
 pub mod gnss;
 pub mod log_camera;

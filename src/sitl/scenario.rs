@@ -363,6 +363,7 @@ impl Scenario {
         ] {
             c.range(&format!("autopilot.rates_hz.{key}"), v, 0.0, 400.0)?;
         }
+        a.ekf3.validate(c)?;
         Ok(())
     }
 

@@ -3,11 +3,14 @@
 //! vehicle's EKF-origin NED frame. Pure: the caller supplies the truth as a function.
 //!
 //! The figures are the DESIGN.md §4 "replay/sim JSON": `metrics`, `first_estimate_s`,
-//! `coverage`, `sent_while_good`, `rate_hz`, `latency_ms`.
+//! `coverage`, `sent_while_good`, `rate_hz`, `latency_ms`. [`score_vehicle`] scores what the
+//! vehicle made of them: its EKF model's own estimate against the truth
+//! ([`VehicleEstimateScore`]).
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
+use super::ekf3_model::{Ekf3Log, PositionReset, ResetCause};
 use super::vehicle::ReceivedVision;
 use super::world::FrameTruth;
 use crate::geo::Geodetic;
@@ -178,6 +181,95 @@ pub fn score(
     }
 }
 
+/// What the vehicle's own estimate (its EKF3 model) did: position against the truth during
+/// the outages, and what the EKF did with the estimates over the whole run.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct VehicleEstimateScore {
+    /// Reported estimates (10 Hz) scored: those inside outage windows.
+    pub samples: u64,
+    /// Horizontal and vertical error p95, and the largest horizontal error, m.
+    pub horizontal_p95_m: f64,
+    pub vertical_p95_m: f64,
+    pub horizontal_max_m: f64,
+    /// ExtNav samples fused, and rejected by the position innovation gate (EK3_POS_I_GATE).
+    pub extnav_fused: u64,
+    pub gate_rejections: u64,
+    /// Most gate rejections within one second (a storm: the EKF refusing a stream).
+    pub max_rejections_per_s: u64,
+    /// Dropped at intake: NaN position; closer than 20 ms to the previous sample.
+    pub extnav_dropped_nan: u64,
+    pub extnav_dropped_fast: u64,
+    /// Every position reset (when, why, how far it moved the estimate), and the largest, m.
+    pub resets: Vec<PositionReset>,
+    pub largest_reset_m: f64,
+    /// `posTimeout` raised (7 s without a passing position), Copter EKF failsafes, AID_NONE.
+    pub pos_timeouts: u64,
+    pub failsafes: u64,
+    pub aiding_stopped: u64,
+    /// Yaw samples stored from the messages, fused (yaw source ExtNav), and the largest heading
+    /// error a fused one carried, degrees.
+    pub yaw_stored: u64,
+    pub yaw_fused: u64,
+    pub yaw_fused_max_error_deg: f64,
+    /// NaNs that reached ArduPilot's `constrain_float` (each an internal error).
+    pub internal_errors: u64,
+}
+
+impl VehicleEstimateScore {
+    /// Resets of one cause.
+    pub fn resets_of(&self, cause: ResetCause) -> usize {
+        self.resets.iter().filter(|r| r.cause == cause).count()
+    }
+}
+
+/// Score the EKF logs of a run (one per boot) against `truth(t_s)` (site NED), the position
+/// errors inside `outages` (vehicle seconds) only.
+pub fn score_vehicle(
+    logs: &[&Ekf3Log],
+    outages: &[(f64, f64)],
+    truth: impl Fn(f64) -> Vector3<f64>,
+) -> VehicleEstimateScore {
+    let mut s = VehicleEstimateScore::default();
+    let (mut h, mut v) = (Vec::new(), Vec::new());
+    let mut rejected = Vec::new();
+    for log in logs {
+        for (t_us, p, _) in &log.track {
+            let t = *t_us as f64 * 1e-6;
+            if in_windows(outages, t).is_some() {
+                let e = p - truth(t);
+                h.push(e.xy().norm());
+                v.push(e.z.abs());
+            }
+        }
+        s.extnav_fused += log.extnav_fused;
+        rejected.extend(log.extnav_rejected_us.iter().copied());
+        s.extnav_dropped_nan += log.extnav_dropped_nan;
+        s.extnav_dropped_fast += log.extnav_dropped_fast;
+        s.resets.extend(log.resets.iter().copied());
+        s.pos_timeouts += log.pos_timeouts_us.len() as u64;
+        s.failsafes += log.failsafes_us.len() as u64;
+        s.aiding_stopped += log.aiding_stopped_us.len() as u64;
+        s.yaw_stored += log.yaw_stored;
+        s.yaw_fused += log.yaw_fused;
+        s.yaw_fused_max_error_deg = s
+            .yaw_fused_max_error_deg
+            .max(log.yaw_fused_max_error_rad.to_degrees());
+        s.internal_errors += log.internal_errors;
+    }
+    rejected.sort_unstable();
+    s.gate_rejections = rejected.len() as u64;
+    s.max_rejections_per_s = (0..rejected.len())
+        .map(|i| rejected[i..].partition_point(|&t| t < rejected[i] + 1_000_000) as u64)
+        .max()
+        .unwrap_or(0);
+    s.samples = h.len() as u64;
+    s.horizontal_p95_m = percentile(&h, 0.95);
+    s.vertical_p95_m = percentile(&v, 0.95);
+    s.horizontal_max_m = h.iter().copied().fold(0.0, f64::max);
+    s.largest_reset_m = s.resets.iter().map(|r| r.moved_m).fold(0.0, f64::max);
+    s
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -258,5 +350,44 @@ mod tests {
         assert_eq!(s.first_estimate_s, None);
         assert_eq!(s.coverage, 0.0);
         assert_eq!(s.metrics.samples, 0);
+    }
+
+    #[test]
+    fn the_vehicle_is_scored_inside_outages_and_rejection_storms_are_counted() {
+        let truth = |t: f64| Vector3::new(t, 0.0, -5.0);
+        let log = Ekf3Log {
+            // 1 m off east outside the outage, 0.5 m inside, and one 2 m sample inside.
+            track: (0..100u64)
+                .map(|k| {
+                    let t = k as f64 * 0.1;
+                    let off = match k {
+                        50 => 2.0,
+                        _ if t >= 4.0 => 0.5,
+                        _ => 1.0,
+                    };
+                    (
+                        k * 100_000,
+                        truth(t) + Vector3::new(0.0, off, 0.1),
+                        Vector3::zeros(),
+                    )
+                })
+                .collect(),
+            // Three rejections within 0.5 s, one alone later.
+            extnav_rejected_us: vec![5_000_000, 5_200_000, 5_500_000, 8_000_000],
+            resets: vec![PositionReset {
+                t_us: 4_000_000,
+                cause: ResetCause::SourceToExtNav,
+                moved_m: 1.5,
+            }],
+            ..Ekf3Log::default()
+        };
+        let s = score_vehicle(&[&log], &[(4.0, 10.0)], truth);
+        assert_eq!(s.samples, 60);
+        assert!((s.horizontal_p95_m - 0.5).abs() < 1e-9, "{s:?}");
+        assert!((s.horizontal_max_m - 2.0).abs() < 1e-9);
+        assert!((s.vertical_p95_m - 0.1).abs() < 1e-9);
+        assert_eq!((s.gate_rejections, s.max_rejections_per_s), (4, 3));
+        assert_eq!(s.resets_of(ResetCause::SourceToExtNav), 1);
+        assert!((s.largest_reset_m - 1.5).abs() < 1e-12);
     }
 }
