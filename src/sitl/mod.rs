@@ -51,6 +51,7 @@ pub mod autopilot_config;
 pub mod autopilot_sensors;
 pub mod distractors;
 pub mod ekf3_model;
+pub mod ekf3_params;
 pub mod flight;
 pub mod gnss;
 pub mod log_camera;
