@@ -5,7 +5,8 @@
 //! stages on the simulated vehicle — in three ways: the bridge running since long before the
 //! loss, restarted a few seconds after it, and started while the drone hovers still. Scenes
 //! come in two halves of seeds: the tuning half may be looked at while choosing thresholds,
-//! the held-out half is only reported (it stands for a user's site).
+//! the held-out half is only reported (it stands for a user's site). Each row shows, next to
+//! what was sent, what the vehicle's EKF3 model made of it (`ekf*` columns).
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;

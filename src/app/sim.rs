@@ -9,8 +9,10 @@
 //!    time, the rendered camera delivers frames at their exposure times, and the real bridge
 //!    (`run_bridge`, unchanged) sends VISION_POSITION_ESTIMATE to it.
 //! 3. **Scoring**: what the vehicle received, against the true trajectory in its EKF frame
-//!    ([`crate::sitl::score`]), plus the unsmoothed regressor output against the same truth
-//!    (the smoother's benefit, measured), metrics JSON and the paper's plots.
+//!    ([`crate::sitl::score`]), what the vehicle's own EKF3 model made of it (its estimate
+//!    against the truth in the outage, gate rejections, resets, timeouts, yaw fusion:
+//!    [`crate::sitl::score::score_vehicle`]), plus the unsmoothed regressor output against
+//!    the same truth (the smoother's benefit, measured), metrics JSON and the paper's plots.
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
