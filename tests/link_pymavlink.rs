@@ -38,6 +38,7 @@ async fn pymavlink_autopilot_accepts_everything_groundcam_sends() {
         clock.clone(),
         SessionConfig::from_settings(&settings, None),
     );
+    session.set_estimate_ready(true);
     let mut sender = VisionSender::new(settings.sender.clone());
     let sigma = [0.5, 0.8, 2.0];
 

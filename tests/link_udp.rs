@@ -63,6 +63,7 @@ async fn udpin_session_learns_the_vehicle_and_requests_what_is_missing() {
         clock.clone(),
         SessionConfig::from_settings(&Settings::default(), None),
     );
+    session.set_estimate_ready(true);
     let mut inbox = link.subscribe();
 
     let v = wait_view(&session, "target, origin and good GNSS", |v| {
@@ -192,6 +193,7 @@ async fn estimates_flow_only_while_gnss_is_degraded_and_sources_switch() {
         clock.clone(),
         SessionConfig::from_settings(&settings, None),
     );
+    session.set_estimate_ready(true);
     let mut events = session.events();
     let mut sender = VisionSender::new(settings.sender.clone());
     let mut cam = FakeCamera {
@@ -312,6 +314,7 @@ async fn random_bytes_are_counted_and_the_link_carries_on() {
         clock.clone(),
         SessionConfig::from_settings(&Settings::default(), None),
     );
+    session.set_estimate_ready(true);
     wait_view(&session, "target", |v| v.target.is_some()).await;
     ap.inject_garbage(7, 1 << 20);
     let st = wait_stats(&link, 20.0, "garbage counted", |s| {
@@ -349,6 +352,7 @@ async fn udpout_reaches_a_listening_autopilot() {
         clock.clone(),
         SessionConfig::from_settings(&Settings::default(), None),
     );
+    session.set_estimate_ready(true);
     let v = wait_view(&session, "target over udpout", |v| v.target.is_some()).await;
     assert_eq!(v.target.unwrap().system, 4);
     assert_eq!(link.stats().state, LinkState::Up);
@@ -368,6 +372,7 @@ async fn mavlink1_autopilots_are_understood() {
         clock.clone(),
         SessionConfig::from_settings(&Settings::default(), None),
     );
+    session.set_estimate_ready(true);
     let v = wait_view(&session, "target and GNSS from v1 frames", |v| {
         v.target.is_some() && v.gnss == GnssState::Good && v.attitude.is_some()
     })
@@ -385,6 +390,7 @@ async fn a_reboot_is_detected_and_the_origin_read_again() {
         clock.clone(),
         SessionConfig::from_settings(&Settings::default(), None),
     );
+    session.set_estimate_ready(true);
     let mut events = session.events();
     let before = wait_view(&session, "origin", |v| v.origin.is_some()).await;
     // Let the vehicle be up for 2 s, so that its boot time clearly goes back on reboot.
@@ -459,6 +465,7 @@ async fn signed_link_talks_to_a_signing_autopilot_and_refuses_unsigned_frames() 
         clock.clone(),
         SessionConfig::from_settings(&Settings::default(), None),
     );
+    session.set_estimate_ready(true);
     let v = wait_view(&session, "the signed autopilot as target", |v| {
         v.target.is_some()
     })
@@ -502,6 +509,7 @@ async fn a_vehicle_without_origin_gets_the_site_origin_when_gnss_is_lost() {
         clock.clone(),
         SessionConfig::from_settings(&settings, Some(site)),
     );
+    session.set_estimate_ready(true);
     let v = wait_view(&session, "the site origin adopted", |v| v.origin.is_some()).await;
     assert_eq!(v.gnss, GnssState::Degraded);
     let o = v.origin.unwrap();

@@ -74,6 +74,7 @@ async fn the_bridge_sees_gnss_degrade_inside_the_window_and_its_estimates_are_re
         clock.clone(),
         SessionConfig::from_settings(&settings, None),
     );
+    session.set_estimate_ready(true);
     let mut events = session.events();
     let scenario = short_with_outage(1.5, 3.0);
     let peer = SitlPeer::start(
@@ -204,6 +205,7 @@ async fn a_reboot_is_detected_and_the_origin_read_again() {
         clock.clone(),
         SessionConfig::from_settings(&settings(), None),
     );
+    session.set_estimate_ready(true);
     let mut events = session.events();
     let mut s = Scenario::embedded("short").unwrap();
     s.autopilot.reboot_at_s = Some(1.0);
@@ -259,6 +261,7 @@ async fn a_replayed_log_with_an_injected_outage_degrades_gnss_on_the_bridge() {
         clock.clone(),
         SessionConfig::from_settings(&settings(), None),
     );
+    session.set_estimate_ready(true);
     let mut events = session.events();
     let replay = TlogReplay::open(
         &log,
@@ -341,6 +344,7 @@ async fn tcp_like_ardupilot_sitl_port_5760() {
         clock.clone(),
         SessionConfig::from_settings(&settings(), None),
     );
+    session.set_estimate_ready(true);
     let v = wait_view(&session, "target and origin over TCP", |v| {
         v.target.is_some() && v.origin.is_some() && v.gnss == GnssState::Good
     })

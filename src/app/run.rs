@@ -8,6 +8,7 @@ use crate::cli::RunArgs;
 use crate::clock::{SharedClock, SystemClock};
 use crate::config::Settings;
 use crate::error::Error;
+use crate::geo::autopilot::NedConvention;
 use crate::link::{GeoPoint, LinkOptions, LinkUrl, MavLink, Session, SessionConfig};
 use crate::regress::model_file::ModelFile;
 use crate::vision::capture::{open_source, quiet_opencv_logging, FileOptions, FileSource};
@@ -28,9 +29,18 @@ pub fn estimator_for(path: &Path, settings: &Settings) -> crate::Result<(Estimat
         file.model.clone(),
         Some(origin),
         settings.smoother.clone(),
-        settings.bridge.ned_convention,
+        settings
+            .bridge
+            .ned_convention
+            .fixed()
+            .unwrap_or(NedConvention::ArduPilot),
     )
     .with_image(file.image.width, file.image.height);
+    let est = if settings.bridge.ned_convention.fixed().is_none() {
+        est.following_autopilot()
+    } else {
+        est
+    };
     Ok((est, file))
 }
 

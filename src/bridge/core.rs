@@ -19,6 +19,7 @@ use crate::integrity::{
     self, GateContext, IntegrityGate, Reference, ReferenceKind, Refusal, RefusalCounts, Verdict,
 };
 use crate::link::apm::MavMessage;
+use crate::link::operator::OperatorEvent;
 use crate::link::settings::GnssSettings;
 use crate::link::vision_sender::{SenderCounters, SkipReason};
 use crate::link::{GeoPoint, PositionSample, VehicleView, VisionSender};
@@ -94,7 +95,18 @@ pub struct BridgeCore {
     decision: FrameDecision,
     /// The EKF origin last judged, and whether it is too far from the site.
     origin_checked: Option<(GeoPoint, bool)>,
+    /// Capture time of the last frame whose estimate passed the gate and the sender's own
+    /// checks (sent, or held only because GNSS is good or by the rate cap), µs.
+    last_plausible_us: Option<i64>,
+    /// Capture time of the last frame whose estimate was sent, µs.
+    last_sent_us: Option<i64>,
+    lost_announced: bool,
+    events: Vec<OperatorEvent>,
+    messages: Vec<MavMessage>,
 }
+
+/// Estimates this far apart are two spells of sending (the second is announced), µs.
+const SENDING_GAP_US: i64 = 2_000_000;
 
 /// Frame period assumed before two frames have been seen, µs (25 fps).
 const DEFAULT_FRAME_PERIOD_US: i64 = 40_000;
@@ -116,6 +128,11 @@ impl BridgeCore {
             refusing: None,
             decision: FrameDecision::NoTrack,
             origin_checked: None,
+            last_plausible_us: None,
+            last_sent_us: None,
+            lost_announced: false,
+            events: Vec::new(),
+            messages: Vec::new(),
         }
     }
 
@@ -164,6 +181,27 @@ impl BridgeCore {
         far
     }
 
+    /// Whether a plausible estimate is ready to send: one passed the integrity gate and the
+    /// sender's checks (all but "GNSS is good") within the last [`TRACK_LOST_AFTER_US`] of
+    /// frames. The session switches the EKF to its vision source set only then.
+    pub fn estimate_ready(&self) -> bool {
+        match (self.last_plausible_us, self.last_frame_us) {
+            (Some(p), Some(f)) => f - p <= TRACK_LOST_AFTER_US,
+            _ => false,
+        }
+    }
+
+    /// Changes the pilot must know about since the last call (vision active, drone lost and
+    /// back, estimates refused), as pure data: the caller sends them at the link edge.
+    pub fn take_events(&mut self) -> Vec<OperatorEvent> {
+        std::mem::take(&mut self.events)
+    }
+
+    /// Messages to send besides the frame's estimate (the "track lost" ODOMETRY).
+    pub fn take_messages(&mut self) -> Vec<MavMessage> {
+        std::mem::take(&mut self.messages)
+    }
+
     /// What became of the last frame.
     pub fn last_decision(&self) -> FrameDecision {
         self.decision
@@ -205,6 +243,8 @@ impl BridgeCore {
             }
         }
         self.last_frame_us = Some(frame_t_us);
+        self.estimator
+            .set_autopilot(view.target.map(|t| t.autopilot));
         let ctx = match &self.site {
             Some(site) => integrity::context(view, site, self.gate.settings(), &self.gnss),
             None => GateContext::default(),
@@ -222,6 +262,14 @@ impl BridgeCore {
                 .is_some_and(|t| frame_t_us - t > TRACK_LOST_AFTER_US);
             if lost && self.current_track.take().is_some() {
                 self.estimator.reset();
+                let was_sending = self
+                    .last_sent_us
+                    .is_some_and(|s| frame_t_us - s <= SENDING_GAP_US);
+                if was_sending {
+                    self.events.push(OperatorEvent::DroneLost);
+                    self.lost_announced = true;
+                }
+                self.messages.extend(self.sender.track_lost_message(now_us));
             }
         }
         let next_us = frame_t_us + self.frame_period_us;
@@ -298,10 +346,24 @@ impl BridgeCore {
         let message = match self.sender.decide_message(now_us, &sample, view) {
             Ok(m) => m,
             Err(r) => {
+                if matches!(r, SkipReason::GnssNotDegraded | SkipReason::RateLimited) {
+                    self.last_plausible_us = Some(o.t_us);
+                }
                 self.decision = FrameDecision::Held(r);
                 return None;
             }
         };
+        self.last_plausible_us = Some(o.t_us);
+        if self
+            .last_sent_us
+            .is_none_or(|s| o.t_us - s > SENDING_GAP_US)
+        {
+            self.events.push(OperatorEvent::VisionActive);
+        }
+        if std::mem::take(&mut self.lost_announced) {
+            self.events.push(OperatorEvent::DroneBack);
+        }
+        self.last_sent_us = Some(o.t_us);
         self.decision = FrameDecision::Sent;
         Some(Outgoing {
             message,
@@ -320,6 +382,9 @@ impl BridgeCore {
     /// Log when a track's estimates start being refused, or for another reason.
     fn note_refusal(&mut self, track: u64, r: Refusal) {
         if self.refusing != Some((track, r)) {
+            if r != Refusal::Proving {
+                self.events.push(OperatorEvent::Refused(refusal_text(r)));
+            }
             tracing::warn!(
                 "integrity: refusing estimates of track {track} ({}); refused so far: {}",
                 refusal_text(r),
@@ -336,16 +401,17 @@ impl BridgeCore {
     }
 }
 
-/// What a refusal means, for the log.
+/// What a refusal means, for the log and the pilot (at most 31 characters, to fit STATUSTEXT
+/// after its prefix).
 fn refusal_text(r: Refusal) -> &'static str {
     match r {
-        Refusal::Volume => "far outside the trained volume",
-        Refusal::Size => "the blob's size does not fit the range",
-        Refusal::Height => "its height disagrees with the vehicle's",
+        Refusal::Volume => "outside the trained volume",
+        Refusal::Size => "blob size does not fit range",
+        Refusal::Height => "height disagrees with vehicle",
         Refusal::Motion => "a jump the vehicle cannot fly",
         Refusal::Prior => "not where the drone can be",
         Refusal::Proving => "a new track, proving itself",
-        Refusal::NoReference => "nothing known about where the drone is",
+        Refusal::NoReference => "no reference for the drone",
     }
 }
 
@@ -452,5 +518,38 @@ mod tests {
         // Counter-check: the same frame with the EKF origin at the site is judged on.
         c.on_frame(40_000, 40_000, Some(&obs(40_000)), &view(here));
         assert_ne!(c.last_decision(), FrameDecision::Incompatible);
+    }
+
+    #[test]
+    fn a_refusal_is_told_once_as_an_operator_event() {
+        let mut c = core();
+        let view = VehicleView::default();
+        c.on_frame(0, 0, Some(&obs(0)), &view);
+        let FrameDecision::Refused(r) = c.last_decision() else {
+            panic!("{:?}", c.last_decision())
+        };
+        assert_eq!(
+            c.take_events(),
+            vec![OperatorEvent::Refused(refusal_text(r))]
+        );
+        // The same refusal of the same track again: nothing new to tell.
+        c.on_frame(40_000, 40_000, Some(&obs(40_000)), &view);
+        assert_eq!(c.last_decision(), FrameDecision::Refused(r));
+        assert!(c.take_events().is_empty());
+        assert!(!c.estimate_ready(), "nothing plausible to send");
+        for r in [
+            Refusal::Volume,
+            Refusal::Size,
+            Refusal::Height,
+            Refusal::Motion,
+            Refusal::Prior,
+            Refusal::NoReference,
+        ] {
+            let text = OperatorEvent::Refused(refusal_text(r)).text();
+            assert!(
+                text.len() <= 50 && text.ends_with(refusal_text(r)),
+                "{text}"
+            );
+        }
     }
 }

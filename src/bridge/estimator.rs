@@ -38,6 +38,7 @@ pub struct Estimator {
     smoother: Smoother,
     site_origin: Option<GeoOrigin>,
     convention: NedConvention,
+    follow_autopilot: bool,
     to_ekf: Option<(GeoPoint, SiteToEkf)>,
     last_track: Option<u64>,
     image: Option<(u32, u32)>,
@@ -57,6 +58,7 @@ impl Estimator {
             smoother: Smoother::new(smoother),
             site_origin,
             convention,
+            follow_autopilot: false,
             to_ekf: None,
             last_track: None,
             image: None,
@@ -68,6 +70,32 @@ impl Estimator {
     pub fn with_image(mut self, width: u32, height: u32) -> Self {
         self.image = Some((width, height));
         self
+    }
+
+    /// Take the NED convention from the autopilot's type (see [`Self::set_autopilot`])
+    /// instead of the fixed one given to [`Self::new`] (used until the autopilot is heard).
+    pub fn following_autopilot(mut self) -> Self {
+        self.follow_autopilot = true;
+        self
+    }
+
+    /// The target autopilot's type (HEARTBEAT `autopilot`), if known: with
+    /// [`Self::following_autopilot`], positions go out in its NED convention.
+    pub fn set_autopilot(&mut self, autopilot: Option<crate::link::apm::MavAutopilot>) {
+        let Some(a) = autopilot.filter(|_| self.follow_autopilot) else {
+            return;
+        };
+        let c = super::settings::NedChoice::for_autopilot(a);
+        if c != self.convention {
+            tracing::info!("positions go out in the {c:?} NED convention");
+            self.convention = c;
+            self.to_ekf = None;
+        }
+    }
+
+    /// The NED convention positions are sent in.
+    pub fn convention(&self) -> NedConvention {
+        self.convention
     }
 
     /// The model's image size, when known.

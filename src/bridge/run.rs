@@ -20,6 +20,7 @@ use crate::clock::SharedClock;
 use crate::config::Settings;
 use crate::error::{Error, Result};
 use crate::integrity::RefusalCounts;
+use crate::link::operator::Notifier;
 use crate::link::vision_sender::SenderCounters;
 use crate::link::{AutopilotLink, GnssState, LinkStats, Session};
 use crate::vision::SourceStats;
@@ -78,6 +79,7 @@ pub async fn run_bridge<L: AutopilotLink>(
         Some(prior.clone()),
     );
     let mut core = BridgeCore::new(settings, estimator);
+    let mut notifier = Notifier::default();
     let mut report = BridgeReport::default();
     let mut latency_all: Vec<u64> = Vec::new();
     let mut process_all: Vec<u64> = Vec::new();
@@ -117,6 +119,21 @@ pub async fn run_bridge<L: AutopilotLink>(
                         }
                         let view = session.view();
                         let decided = core.on_frame(clock.monotonic_us(), t_us, obs.as_ref(), &view);
+                        session.set_estimate_ready(core.estimate_ready());
+                        let now = clock.monotonic_us();
+                        let mut extra: Vec<_> = core
+                            .take_events()
+                            .iter()
+                            .filter_map(|e| notifier.message(now, e))
+                            .collect();
+                        extra.extend(core.take_messages());
+                        for m in extra {
+                            // STATUSTEXT and the lost-track ODOMETRY: a failed write is only
+                            // counted, like an estimate's.
+                            if link.send(&m).await.is_err() {
+                                report.send_failures += 1;
+                            }
+                        }
                         *prior.lock().expect("prior lock") = core.image_prior();
                         let Some(out) = decided else { continue };
                         match link.send(&out.message).await {

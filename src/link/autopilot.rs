@@ -9,8 +9,11 @@
 //! - **Reboots**: `time_boot_ms` going back, or a heartbeat gap longer than `reboot_gap_s`.
 //!   A reboot forgets the EKF origin (it must be read again: a vehicle may come back with
 //!   another one) and bumps `reset_epoch`, which the sender turns into a new `reset_counter`.
-//! - **Requests**: a wanted stream arriving at less than half its rate is asked for with
-//!   MAV_CMD_SET_MESSAGE_INTERVAL (511); a missing origin with MAV_CMD_REQUEST_MESSAGE (512).
+//! - **Requests**: every wanted stream is asked for with MAV_CMD_SET_MESSAGE_INTERVAL (511) as
+//!   soon as the target is selected (ArduPilot 4.7 streams nothing by default on a link whose
+//!   `MAVn_*` rates are 0), and again whenever it arrives at less than half its rate; a
+//!   missing origin with MAV_CMD_REQUEST_MESSAGE (512). EKF_STATUS_REPORT is ArduPilot's
+//!   (ardupilotmega.xml) and not asked of PX4.
 //!   Unanswered requests are repeated with a doubling delay (autopilots forget message
 //!   intervals on reboot, and radios drop commands).
 
@@ -26,6 +29,8 @@ use crate::config::AutoOr;
 
 /// Longest step back of `time_boot_ms` that is still taken as reordering, not a reboot, ms.
 const BOOT_TIME_TOLERANCE_MS: u32 = 500;
+/// EKF_STATUS_REPORT's message id (ArduPilot dialect).
+const EKF_STATUS_REPORT_ID: u32 = 193;
 /// Longest delay between repeated requests, µs.
 const MAX_RETRY_US: u64 = 30_000_000;
 
@@ -240,6 +245,7 @@ impl AutopilotTracker {
             self.target = Some(target);
             for s in &mut self.streams {
                 s.window_start = t_us;
+                s.starved = true;
             }
             events.push(TrackerEvent::TargetSelected(target));
         }
@@ -352,7 +358,11 @@ impl AutopilotTracker {
         let Some(target) = self.target else {
             return;
         };
+        let px4 = target.autopilot == MavAutopilot::MAV_AUTOPILOT_PX4;
         for s in &mut self.streams {
+            if px4 && s.id == EKF_STATUS_REPORT_ID {
+                continue;
+            }
             let elapsed = t_us.saturating_sub(s.window_start);
             if elapsed >= s.window_us {
                 let expected = s.hz * elapsed as f64 * 1e-6;
@@ -400,6 +410,7 @@ impl AutopilotTracker {
             }),
             last_good_position: None,
             last_good_accuracy_m: None,
+            ekf_may_use_vision: false,
         }
     }
 
@@ -656,11 +667,18 @@ mod tests {
         t.poll(0, &mut out);
         assert!(out.is_empty(), "no target, no requests");
         feed(&mut t, 0, h(1, 1), copter());
-        // The origin is asked for at once.
+        // Every stream and the origin are asked for at once: never heard is not silent.
         t.poll(1, &mut out);
+        use MavCmd::*;
         assert_eq!(
             commands(&out),
-            vec![(MavCmd::MAV_CMD_REQUEST_MESSAGE, 49.0, 0.0)]
+            vec![
+                (MAV_CMD_SET_MESSAGE_INTERVAL, 24.0, 200_000.0),
+                (MAV_CMD_SET_MESSAGE_INTERVAL, 33.0, 100_000.0),
+                (MAV_CMD_SET_MESSAGE_INTERVAL, 30.0, 50_000.0),
+                (MAV_CMD_SET_MESSAGE_INTERVAL, 193.0, 500_000.0),
+                (MAV_CMD_REQUEST_MESSAGE, 49.0, 0.0)
+            ]
         );
         out.clear();
         // ATTITUDE arrives at 20 Hz, GPS_RAW_INT at 1 Hz (< half of 5 Hz), nothing else.
@@ -673,28 +691,30 @@ mod tests {
             h(1, 1),
             MavMessage::GPS_RAW_INT(Default::default()),
         );
+        // The window judges them: nothing is repeated before the retry delay (2 s).
         t.poll(S, &mut out);
-        let cmds = commands(&out);
-        use MavCmd::*;
+        assert!(out.is_empty());
+        t.poll(S + 100_000, &mut out);
+        assert!(out.is_empty());
+        // 2 s after the first requests: the three starved ones again, and the origin.
+        t.poll(2 * S + 1, &mut out);
         assert_eq!(
-            cmds,
+            commands(&out),
             vec![
                 (MAV_CMD_SET_MESSAGE_INTERVAL, 24.0, 200_000.0),
                 (MAV_CMD_SET_MESSAGE_INTERVAL, 33.0, 100_000.0),
                 (MAV_CMD_SET_MESSAGE_INTERVAL, 193.0, 500_000.0),
+                (MAV_CMD_REQUEST_MESSAGE, 49.0, 0.0)
             ]
         );
-        // Nothing is repeated before the retry delay; the origin request backs off (2 s, 4 s).
         out.clear();
-        t.poll(S + 100_000, &mut out);
-        assert!(out.is_empty());
-        t.poll(2 * S + 1, &mut out);
-        assert_eq!(commands(&out), vec![(MAV_CMD_REQUEST_MESSAGE, 49.0, 0.0)]);
-        out.clear();
+        // The next window (1 s..3 s) saw nothing: ATTITUDE, silent now, is asked for; the
+        // others back off (next at 6 s).
         t.poll(3 * S + 1, &mut out);
-        // The next window (1 s..3 s) saw nothing: the three are still starved, repeated once
-        // 2 s after the first request; ATTITUDE, silent now, too.
-        assert_eq!(commands(&out).len(), 4);
+        assert_eq!(
+            commands(&out),
+            vec![(MAV_CMD_SET_MESSAGE_INTERVAL, 30.0, 50_000.0)]
+        );
         out.clear();
         t.poll(4 * S, &mut out);
         assert!(out.is_empty());
@@ -712,6 +732,27 @@ mod tests {
         feed(&mut t, 7 * S, h(1, 1), origin(5));
         t.poll(100 * S, &mut out);
         assert_eq!(origin_requests(&out), 0);
+    }
+
+    #[test]
+    fn px4_is_not_asked_for_ekf_status_report() {
+        let mut t = AutopilotTracker::new(cfg());
+        feed(
+            &mut t,
+            0,
+            h(1, 1),
+            hb(MavAutopilot::MAV_AUTOPILOT_PX4, MavType::MAV_TYPE_QUADROTOR),
+        );
+        let mut out = Vec::new();
+        t.poll(1, &mut out);
+        t.poll(10 * S, &mut out);
+        let ids: Vec<f32> = commands(&out)
+            .iter()
+            .filter(|c| c.0 == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL)
+            .map(|c| c.1)
+            .collect();
+        assert!(ids.contains(&24.0), "{ids:?}");
+        assert!(!ids.contains(&193.0), "{ids:?}");
     }
 
     #[test]

@@ -1,21 +1,38 @@
-//! GNSS quality, judged as ArduPilot's EKF3 judges it (DESIGN.md §5), with hysteresis.
+//! GNSS quality, judged from what ArduPilot's EKF3 uses (DESIGN.md §5), with hysteresis.
 //!
 //! A report (GPS_RAW_INT or GPS2_RAW) fails when fix_type < `min_fix_type`, h_acc >
 //! `max_h_acc_m`, v_acc > `max_v_acc_m`, vel_acc > `max_vel_acc_mps`, HDOP (eph/100) >
 //! `max_hdop` or satellites < `min_satellites`. Fields a receiver does not report (accuracy 0,
 //! eph 65535, satellites 255) are not checked, as EKF3 skips checks it has no data for.
-//! A receiver silent for `silence_s` fails too. EKF_STATUS_REPORT's GPS-glitch flag fails
-//! GNSS as a whole while the latest report (no older than 2 × `silence_s`) carries it.
 //!
-//! Combining receivers (`receivers = "any"`): GNSS is good while any receiver that has been
-//! heard passes; GPS2_RAW only counts once it has been heard. With `"primary"` only
-//! GPS_RAW_INT counts.
+//! **Silence.** "Never heard" is not "degraded": a receiver counts as silent only once it has
+//! been heard, and only for time the link itself was alive — link time accrues between
+//! consecutive messages from the autopilot no further apart than [`LINK_GAP_US`] (HEARTBEAT is
+//! 1 Hz), so a whole-link outage adds nothing, and silence is not judged at all while nothing
+//! arrives. A receiver silent for `silence_s` of live link fails; like every fault it must
+//! persist `degrade_after_s` (a report arriving in the burst after an outage clears it).
 //!
-//! Hysteresis: `Good → Degraded` once failing has persisted `degrade_after_s` (at once for
-//! silence, which has already lasted `silence_s`); `Degraded → Good` after `recover_after_s`
-//! of continuous passing. The state starts `Unknown`: the first passing report makes it
-//! `Good` at once; failing ones make it `Degraded` after `degrade_after_s`. Silence only
-//! counts once [`GnssMonitor::note_autopilot`] says there is an autopilot to hear from.
+//! **EKF glitch flag.** EKF_STATUS_REPORT's GPS-glitch flag (32768) fails GNSS while the latest
+//! report (no older than 2 × `silence_s`) carries it — but only while GNSS is judged good, i.e.
+//! while GPS is the EKF's active source. EKF3 raises it only then
+//! (`status.flags.gps_glitching` requires the position source to be GPS,
+//! AP_NavEKF3_Control.cpp), and it freezes at its last value when the fix is lost (it is
+//! computed in `readGpsData` after the 3D-fix check, AP_NavEKF3_Measurements.cpp): so it can
+//! neither tell that GNSS recovered nor that it did not, and recovery is judged on the
+//! receivers' reports alone.
+//!
+//! **Combining receivers** (`receivers = "any"`): GNSS is good while any receiver that has been
+//! heard passes; GPS2_RAW only counts once it has been heard. EKF3 uses the primary receiver,
+//! which with ArduPilot's default `GPS_AUTO_SWITCH = 1` (UseBest, AP_GPS.cpp) is the best one.
+//! With `"primary"` only GPS_RAW_INT (GPS instance 0) counts, for `GPS_AUTO_SWITCH = 0`.
+//!
+//! **Hysteresis.** `Good → Degraded` once failing has persisted `degrade_after_s`;
+//! `Degraded → Good` after `recover_after_s` of continuous passing (EKF3's innovation checks
+//! pass again after 10 s without failing, AP_NavEKF3_VehicleStatus.cpp). A degradation within
+//! [`FLAP_WINDOW_US`] of the last recovery doubles the next recovery wait (up to 8×): when the
+//! EKF's own checks fail on GPS whose reports look fine, only switching back can tell, and
+//! each switch resets the EKF's position. The state starts `Unknown`: the first passing report
+//! makes it `Good` at once; failing ones make it `Degraded` after `degrade_after_s`.
 
 use std::fmt;
 
@@ -134,8 +151,18 @@ struct Report {
 #[derive(Debug, Clone, Default)]
 struct ReceiverTrack {
     last_us: Option<u64>,
+    /// Link-alive time since the last report, µs.
+    silent_us: u64,
     faults: Vec<GnssFault>,
 }
+
+/// Consecutive messages from the autopilot further apart than this are an outage of the
+/// link, not silence of a stream, µs.
+pub const LINK_GAP_US: u64 = 1_500_000;
+/// A degradation this soon after a recovery is a flap (see the module notes), µs.
+pub const FLAP_WINDOW_US: u64 = 60_000_000;
+/// Most doublings of the recovery wait.
+const MAX_FLAPS: u32 = 3;
 
 /// The GNSS judge. Feed it reports; call [`poll`](Self::poll) regularly (≥ 10 Hz) so that
 /// silence and persistence are noticed between reports.
@@ -145,8 +172,10 @@ pub struct GnssMonitor {
     gps1: ReceiverTrack,
     gps2: ReceiverTrack,
     ekf_glitch: Option<(u64, bool)>,
-    autopilot_since: Option<u64>,
+    last_link_us: Option<u64>,
     state: GnssState,
+    flaps: u32,
+    recovered_at: Option<u64>,
     failing_since: Option<u64>,
     passing_since: Option<u64>,
 }
@@ -163,8 +192,10 @@ impl GnssMonitor {
             gps1: ReceiverTrack::default(),
             gps2: ReceiverTrack::default(),
             ekf_glitch: None,
-            autopilot_since: None,
+            last_link_us: None,
             state: GnssState::Unknown,
+            flaps: 0,
+            recovered_at: None,
             failing_since: None,
             passing_since: None,
         }
@@ -175,10 +206,25 @@ impl GnssMonitor {
         self.state
     }
 
-    /// The autopilot has been heard (first call counts): from then on a GPS stream that never
-    /// starts is silence, not "nothing known yet".
-    pub fn note_autopilot(&mut self, t_us: u64) {
-        self.autopilot_since.get_or_insert(t_us);
+    /// A message from the autopilot arrived at `t_us` (any message: it proves the link is
+    /// alive). Reports passed to `on_gps_raw` / `on_gps2_raw` count by themselves.
+    pub fn note_link(&mut self, t_us: u64) {
+        if let Some(last) = self.last_link_us {
+            let dt = t_us.saturating_sub(last);
+            if dt <= LINK_GAP_US {
+                for track in [&mut self.gps1, &mut self.gps2] {
+                    if track.last_us.is_some() {
+                        track.silent_us += dt;
+                    }
+                }
+            }
+        }
+        self.last_link_us = Some(self.last_link_us.unwrap_or(0).max(t_us));
+    }
+
+    /// The current recovery wait (`recover_after_s`, doubled per recent flap), seconds.
+    pub fn recovery_wait_s(&self) -> f64 {
+        self.cfg.recover_after_s * (1u32 << self.flaps) as f64
     }
 
     /// Take in a GPS_RAW_INT received at `t_us`.
@@ -191,8 +237,10 @@ impl GnssMonitor {
             eph: g.eph,
             satellites: g.satellites_visible,
         };
+        self.note_link(t_us);
         self.gps1 = ReceiverTrack {
             last_us: Some(t_us),
+            silent_us: 0,
             faults: self.judge(Receiver::Gps1, &r),
         };
         self.evaluate(t_us)
@@ -208,8 +256,10 @@ impl GnssMonitor {
             eph: g.eph,
             satellites: g.satellites_visible,
         };
+        self.note_link(t_us);
         self.gps2 = ReceiverTrack {
             last_us: Some(t_us),
+            silent_us: 0,
             faults: self.judge(Receiver::Gps2, &r),
         };
         self.evaluate(t_us)
@@ -221,6 +271,7 @@ impl GnssMonitor {
         t_us: u64,
         e: &apm::EKF_STATUS_REPORT_DATA,
     ) -> Option<GnssTransition> {
+        self.note_link(t_us);
         let glitch = e.flags.contains(apm::EkfStatusFlags::EKF_GPS_GLITCHING);
         self.ekf_glitch = Some((t_us, glitch));
         self.evaluate(t_us)
@@ -279,9 +330,13 @@ impl GnssMonitor {
         f
     }
 
-    /// (is anything known, faults). Passing = known and no faults.
+    /// (is anything known, faults). Passing = known and no faults. Silence is judged only
+    /// while the link is alive at `t`.
     fn assess(&self, t: u64) -> (bool, Vec<GnssFault>) {
         let silence = us(self.cfg.silence_s);
+        let link_alive = self
+            .last_link_us
+            .is_some_and(|l| t.saturating_sub(l) <= LINK_GAP_US);
         let mut faults = Vec::new();
         let mut any_ok = false;
         let mut known = false;
@@ -290,26 +345,24 @@ impl GnssMonitor {
             receivers.push((Receiver::Gps2, &self.gps2));
         }
         for (rx, track) in receivers {
-            let silent_from = match (track.last_us, self.autopilot_since) {
-                (Some(last), _) => Some(last),
-                (None, Some(since)) => Some(since),
-                (None, None) => None,
-            };
-            let Some(from) = silent_from else { continue };
-            let silent_for = t.saturating_sub(from);
-            if silent_for >= silence {
-                known = true;
-                faults.push(GnssFault::Silent {
-                    rx,
-                    silent_s: silent_for as f64 * 1e-6,
-                });
-            } else if track.last_us.is_some() {
+            if track.last_us.is_none() {
+                continue;
+            }
+            if track.silent_us >= silence {
+                if link_alive {
+                    known = true;
+                    faults.push(GnssFault::Silent {
+                        rx,
+                        silent_s: track.silent_us as f64 * 1e-6,
+                    });
+                }
+            } else {
                 known = true;
                 any_ok |= track.faults.is_empty();
                 faults.extend_from_slice(&track.faults);
             }
         }
-        if self.cfg.use_ekf_glitch {
+        if self.cfg.use_ekf_glitch && self.state != GnssState::Degraded {
             if let Some((at, true)) = self.ekf_glitch {
                 if t.saturating_sub(at) < 2 * silence {
                     any_ok = false;
@@ -325,11 +378,21 @@ impl GnssMonitor {
 
     fn evaluate(&mut self, t: u64) -> Option<GnssTransition> {
         let (known, faults) = self.assess(t);
+        if self.state == GnssState::Good
+            && self
+                .recovered_at
+                .is_some_and(|r| t.saturating_sub(r) >= FLAP_WINDOW_US)
+        {
+            self.flaps = 0;
+        }
         if !known {
+            // Nothing to judge (nothing heard, or only silence while the link is down): no
+            // failure or recovery persists across it.
+            self.failing_since = None;
+            self.passing_since = None;
             return None;
         }
         let passing = faults.is_empty();
-        let silent = faults.iter().any(|f| matches!(f, GnssFault::Silent { .. }));
         let from = self.state;
         let to = match from {
             GnssState::Unknown | GnssState::Good if passing => {
@@ -338,7 +401,7 @@ impl GnssMonitor {
             }
             GnssState::Unknown | GnssState::Good => {
                 let since = *self.failing_since.get_or_insert(t);
-                if silent || t.saturating_sub(since) >= us(self.cfg.degrade_after_s) {
+                if t.saturating_sub(since) >= us(self.cfg.degrade_after_s) {
                     GnssState::Degraded
                 } else {
                     from
@@ -346,7 +409,7 @@ impl GnssMonitor {
             }
             GnssState::Degraded if passing => {
                 let since = *self.passing_since.get_or_insert(t);
-                if t.saturating_sub(since) >= us(self.cfg.recover_after_s) {
+                if t.saturating_sub(since) >= us(self.recovery_wait_s()) {
                     GnssState::Good
                 } else {
                     from
@@ -359,6 +422,17 @@ impl GnssMonitor {
         };
         if to == from {
             return None;
+        }
+        if to == GnssState::Degraded
+            && from == GnssState::Good
+            && self
+                .recovered_at
+                .is_some_and(|r| t.saturating_sub(r) < FLAP_WINDOW_US)
+        {
+            self.flaps = (self.flaps + 1).min(MAX_FLAPS);
+        }
+        if from == GnssState::Degraded && to == GnssState::Good {
+            self.recovered_at = Some(t);
         }
         self.state = to;
         self.failing_since = None;
@@ -578,13 +652,27 @@ mod tests {
         assert!(tr[0].reasons.is_empty());
     }
 
+    /// Other messages from the autopilot (ATTITUDE at 20 Hz) from `from` to `to`, polling.
+    fn link_only(m: &mut GnssMonitor, from: u64, to: u64) -> Vec<GnssTransition> {
+        let mut out = Vec::new();
+        let mut t = from;
+        while t < to {
+            m.note_link(t);
+            out.extend(m.poll(t));
+            t += 50 * MS;
+        }
+        out
+    }
+
     #[test]
-    fn silence_degrades_after_one_second() {
+    fn silence_on_a_live_link_degrades_after_one_second_and_the_persistence() {
         let mut m = mon();
-        m.note_autopilot(0);
         m.on_gps_raw(0, &good());
-        assert!(m.poll(999 * MS).is_none());
-        let tr = m.poll(S).unwrap();
+        assert!(link_only(&mut m, 50 * MS, 1_250 * MS).is_empty());
+        let tr = link_only(&mut m, 1_250 * MS, 2 * S);
+        assert_eq!(tr.len(), 1);
+        assert_eq!(tr[0].t_us, 1_300 * MS, "1 s silence + degrade_after_s");
+        let tr = &tr[0];
         assert_eq!(tr.to, GnssState::Degraded);
         assert!(matches!(
             tr.reasons[0],
@@ -596,13 +684,72 @@ mod tests {
     }
 
     #[test]
-    fn nothing_heard_is_unknown_until_an_autopilot_is_there() {
+    fn never_heard_is_not_degraded() {
         let mut m = mon();
-        assert!(m.poll(10 * S).is_none());
+        // The autopilot talks (heartbeats, attitude) but no GPS report ever came.
+        assert!(link_only(&mut m, 0, 30 * S).is_empty());
         assert_eq!(m.state(), GnssState::Unknown);
-        m.note_autopilot(10 * S);
-        assert!(m.poll(10 * S + 900 * MS).is_none());
-        assert_eq!(m.poll(11 * S).unwrap().to, GnssState::Degraded);
+    }
+
+    #[test]
+    fn a_whole_link_outage_is_not_silence() {
+        let mut m = mon();
+        let mut tr = run(&mut m, 0, 2 * S, &good());
+        // Nothing at all arrives for 2 s (polls go on), then a burst in which the first
+        // message is not the GPS report.
+        for i in 0..40 {
+            tr.extend(m.poll(2 * S + i * 50 * MS));
+        }
+        m.note_link(4 * S);
+        tr.extend(m.poll(4 * S));
+        tr.extend(m.on_gps_raw(4 * S + 10 * MS, &good()));
+        tr.extend(run(&mut m, 4 * S + 200 * MS, 8 * S, &good()));
+        assert_eq!(tr.len(), 1, "{tr:?}");
+        assert_eq!(m.state(), GnssState::Good);
+        // Counter-check: the same 2 s with the link alive (other messages arriving) is silence.
+        let mut m = mon();
+        run(&mut m, 0, 2 * S, &good());
+        let tr = link_only(&mut m, 2 * S, 4 * S);
+        assert_eq!(tr.len(), 1);
+        assert_eq!(tr[0].to, GnssState::Degraded);
+    }
+
+    #[test]
+    fn the_glitch_flag_neither_holds_nor_drives_recovery_and_flaps_back_off() {
+        let glitch = apm::EKF_STATUS_REPORT_DATA {
+            flags: apm::EkfStatusFlags::EKF_GPS_GLITCHING,
+            ..Default::default()
+        };
+        let mut m = mon();
+        m.on_gps_raw(0, &good());
+        m.on_ekf_status(100 * MS, &glitch);
+        assert_eq!(m.poll(400 * MS).unwrap().to, GnssState::Degraded);
+        // The flag stays frozen on (fix lost and back): the receiver's reports decide.
+        let mut t = 400 * MS;
+        let recovered = loop {
+            t += 50 * MS;
+            let mut tr = None;
+            if t % (500 * MS) == 0 {
+                tr = tr.or(m.on_ekf_status(t, &glitch));
+            }
+            if t % (200 * MS) == 0 {
+                tr = tr.or(m.on_gps_raw(t, &good()));
+            }
+            tr = tr.or(m.poll(t));
+            if let Some(tr) = tr {
+                break tr;
+            }
+            assert!(t < 20 * S, "never recovered");
+        };
+        assert_eq!(recovered.to, GnssState::Good);
+        assert_eq!(recovered.t_us, 10 * S + 450 * MS);
+        let tr = [recovered];
+        // Back on GPS the flag returns at once: degraded again, and the next recovery waits
+        // twice as long.
+        let t = tr[0].t_us;
+        m.on_ekf_status(t + 50 * MS, &glitch);
+        assert_eq!(m.poll(t + 400 * MS).unwrap().to, GnssState::Degraded);
+        assert_eq!(m.recovery_wait_s(), 20.0);
     }
 
     fn gps2(fix: apm::GpsFixType) -> apm::GPS2_RAW_DATA {

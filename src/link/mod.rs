@@ -54,6 +54,8 @@ pub mod framing;
 pub mod gnss_monitor;
 pub mod heartbeat;
 pub mod lenient;
+pub mod operator;
+pub mod param_check;
 pub mod session;
 pub mod session_core;
 pub mod settings;

@@ -65,8 +65,10 @@ pub enum SessionEvent {
     },
     Gnss(GnssTransition),
     SourceSwitch(SwitchOutcome),
-    /// SET_GPS_GLOBAL_ORIGIN was sent.
+    /// The EKF origin was sent (MAV_CMD_DO_SET_GLOBAL_ORIGIN or SET_GPS_GLOBAL_ORIGIN).
     OriginSet(GeoPoint),
+    /// A start-up parameter check result.
+    Param(super::param_check::Finding),
 }
 
 struct TaskGuard(tokio::task::JoinHandle<()>);
@@ -80,6 +82,7 @@ impl Drop for TaskGuard {
 /// A running session. Dropping it stops the task.
 pub struct Session {
     view: watch::Receiver<VehicleView>,
+    ready: watch::Sender<bool>,
     events: broadcast::Sender<SessionEvent>,
     _task: TaskGuard,
 }
@@ -90,11 +93,13 @@ impl Session {
     pub fn spawn<L: AutopilotLink>(link: L, clock: SharedClock, cfg: SessionConfig) -> Session {
         let (view_tx, view) = watch::channel(VehicleView::default());
         let (events, _) = broadcast::channel(256);
+        let (ready, ready_rx) = watch::channel(false);
         let inbox = link.subscribe();
-        let runner = Runner::new(link, clock, cfg, view_tx, events.clone());
+        let runner = Runner::new(link, clock, cfg, view_tx, events.clone(), ready_rx);
         let task = tokio::spawn(runner.run(inbox));
         Session {
             view,
+            ready,
             events,
             _task: TaskGuard(task),
         }
@@ -110,6 +115,13 @@ impl Session {
         self.view.clone()
     }
 
+    /// Tell the session whether the bridge has a plausible estimate to send now (see
+    /// [`SessionCore::set_estimate_ready`]); it is read on the next tick.
+    pub fn set_estimate_ready(&self, ready: bool) {
+        self.ready
+            .send_if_modified(|r| std::mem::replace(r, ready) != ready);
+    }
+
     /// A receiver of events from now on.
     pub fn events(&self) -> broadcast::Receiver<SessionEvent> {
         self.events.subscribe()
@@ -122,6 +134,7 @@ struct Runner<L> {
     core: SessionCore,
     view_tx: watch::Sender<VehicleView>,
     events: broadcast::Sender<SessionEvent>,
+    ready: watch::Receiver<bool>,
 }
 
 impl<L: AutopilotLink> Runner<L> {
@@ -131,6 +144,7 @@ impl<L: AutopilotLink> Runner<L> {
         cfg: SessionConfig,
         view_tx: watch::Sender<VehicleView>,
         events: broadcast::Sender<SessionEvent>,
+        ready: watch::Receiver<bool>,
     ) -> Self {
         Runner {
             core: SessionCore::new(cfg, link.identity()),
@@ -138,6 +152,7 @@ impl<L: AutopilotLink> Runner<L> {
             clock,
             view_tx,
             events,
+            ready,
         }
     }
 
@@ -178,6 +193,7 @@ impl<L: AutopilotLink> Runner<L> {
     }
 
     fn tick(&mut self) {
+        self.core.set_estimate_ready(*self.ready.borrow());
         self.core.on_tick(
             self.clock.monotonic_us(),
             self.clock.unix_us(),
@@ -258,6 +274,7 @@ mod tests {
         cfg.sender.switch_source_set = true;
         cfg.tick = Duration::from_millis(5);
         let session = Session::spawn(link.clone(), Arc::new(clock.clone()), cfg);
+        session.set_estimate_ready(true);
         let mut events = session.events();
 
         // Our first heartbeat goes out at once, as system 1 (auto, vehicle not yet heard).

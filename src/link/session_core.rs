@@ -8,11 +8,13 @@
 
 use mavlink::MavHeader;
 
-use super::apm::{MavCmd, MavMessage, MavResult};
+use super::apm::{MavAutopilot, MavCmd, MavMessage, MavResult};
 use super::autopilot::{AutopilotTracker, TrackerConfig, TrackerEvent};
 use super::commands::{OriginSetter, SourceSwitcher, SwitchOutcome};
 use super::gnss_monitor::{GnssMonitor, GnssState, GnssTransition};
 use super::heartbeat::{companion_heartbeat, HeartbeatSchedule};
+use super::operator::{Notifier, OperatorEvent};
+use super::param_check::{expected_for, Finding, ParamCheck};
 use super::session::{SessionConfig, SessionEvent};
 use super::vehicle::{Stamped, VehiclePosition, VehicleView};
 use crate::config::AutoOr;
@@ -36,6 +38,9 @@ pub struct SessionCore {
     t_floor: u64,
     last_good_position: Option<Stamped<VehiclePosition>>,
     last_good_accuracy_m: Option<(f64, f64)>,
+    estimate_ready: bool,
+    notifier: Notifier,
+    params: Option<ParamCheck>,
 }
 
 impl SessionCore {
@@ -57,7 +62,35 @@ impl SessionCore {
             t_floor: 0,
             last_good_position: None,
             last_good_accuracy_m: None,
+            estimate_ready: false,
+            notifier: Notifier::default(),
+            params: None,
         }
+    }
+
+    /// Tell the pilot (STATUSTEXT to the ground station, rate-limited per kind) at `t_us`.
+    pub fn notify(&mut self, t_us: u64, ev: OperatorEvent) {
+        if self.tracker.target().is_none() {
+            return;
+        }
+        if let Some(m) = self.notifier.message(t_us, &ev) {
+            self.outbox.push(m);
+        }
+    }
+
+    fn on_param_finding(&mut self, f: Finding) {
+        match &f {
+            Finding::Wrong { .. } => tracing::warn!("{f}"),
+            Finding::Unanswered { .. } => tracing::info!("{f}"),
+            Finding::Ok { .. } => tracing::debug!("{f}"),
+        }
+        self.events.push(SessionEvent::Param(f));
+    }
+
+    /// Whether the bridge has a plausible estimate to send now (its integrity gate accepted
+    /// the latest frame's): the switch to the vision source set waits for one.
+    pub fn set_estimate_ready(&mut self, ready: bool) {
+        self.estimate_ready = ready;
     }
 
     /// The configuration it runs with.
@@ -70,6 +103,7 @@ impl SessionCore {
         let mut v = self.tracker.view(self.gnss.state());
         v.last_good_position = self.last_good_position;
         v.last_good_accuracy_m = self.last_good_accuracy_m;
+        v.ekf_may_use_vision = self.switcher.ekf_may_use_vision();
         v
     }
 
@@ -117,6 +151,7 @@ impl SessionCore {
         if !ours {
             return;
         }
+        self.gnss.note_link(t);
         let tr = match message {
             MavMessage::GPS_RAW_INT(g) => self.gnss.on_gps_raw(t, g),
             MavMessage::GPS2_RAW(g) => self.gnss.on_gps2_raw(t, g),
@@ -139,6 +174,16 @@ impl SessionCore {
                 }
                 None
             }
+            MavMessage::PARAM_VALUE(p) => {
+                if let Some(f) = self.params.as_mut().and_then(|c| c.on_param_value(p)) {
+                    self.on_param_finding(f);
+                }
+                None
+            }
+            MavMessage::TIMESYNC(ts) if ts.tc1 == 0 => {
+                self.answer_timesync(t_us, header, ts);
+                None
+            }
             MavMessage::COMMAND_ACK(ack) => {
                 let (our_sys, our_comp) = self.identity;
                 let for_us = (ack.target_system == 0 || ack.target_system == our_sys)
@@ -151,13 +196,43 @@ impl SessionCore {
             _ => None,
         };
         if let Some(tr) = tr {
-            self.on_gnss_transition(tr);
+            self.on_gnss_transition(t, tr);
         }
+    }
+
+    /// Answer a TIMESYNC request (`tc1 == 0`) as the MAVLink spec asks: `tc1` = our time in
+    /// ns, `ts1` echoed, targeted to the requester. Our time is the monotonic clock that
+    /// stamps VISION_POSITION_ESTIMATE `usec` (received at `t_us`): PX4 maps `usec` through
+    /// the offset it estimates from these round trips (mavlink_timesync.cpp, Timesync.hpp
+    /// `sync_stamp`) and uses the arrival time until it has converged.
+    fn answer_timesync(&mut self, t_us: u64, header: &MavHeader, ts: &super::apm::TIMESYNC_DATA) {
+        let (our_sys, our_comp) = self.identity;
+        let for_us = (ts.target_system == 0 || ts.target_system == our_sys)
+            && (ts.target_component == 0 || ts.target_component == our_comp);
+        if !for_us {
+            return;
+        }
+        self.outbox
+            .push(MavMessage::TIMESYNC(super::apm::TIMESYNC_DATA {
+                tc1: (t_us.max(1) as i64).saturating_mul(1000),
+                ts1: ts.ts1,
+                target_system: header.system_id.min(255) as u8,
+                target_component: header.component_id,
+            }));
+    }
+
+    fn is_px4(&self) -> bool {
+        self.tracker
+            .target()
+            .is_some_and(|t| t.autopilot == MavAutopilot::MAV_AUTOPILOT_PX4)
     }
 
     fn on_ack(&mut self, t: u64, ack: &super::apm::COMMAND_ACK_DATA) {
         if let Some(out) = self.switcher.on_ack(t, ack) {
-            self.on_switch_outcome(out);
+            self.on_switch_outcome(t, out);
+            return;
+        }
+        if self.origin_setter.on_ack(ack) {
             return;
         }
         let refused = !matches!(
@@ -167,9 +242,15 @@ impl SessionCore {
         if ack.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL && refused {
             self.interval_refusals += 1;
             if self.interval_refusals == 1 {
+                let advice = if self.is_px4() {
+                    "add the streams to its MAVLink instance (mavlink stream -d <dev> -s \
+                     GPS_RAW_INT -r 5, or MAV_n_MODE)"
+                } else {
+                    "set its stream rates for this link: MAVn_* parameters (ArduPilot 4.7 and \
+                     later), SRn_* before (EXT_STAT for GPS_RAW_INT, POSITION, EXTRA1)"
+                };
                 tracing::warn!(
-                    "the autopilot refused MAV_CMD_SET_MESSAGE_INTERVAL ({:?}); configure its \
-                     stream rates (SRx_*) instead",
+                    "the autopilot refused MAV_CMD_SET_MESSAGE_INTERVAL ({:?}); {advice}",
                     ack.result
                 );
             }
@@ -178,7 +259,7 @@ impl SessionCore {
         }
     }
 
-    fn on_tracker_event(&mut self, t: u64, e: TrackerEvent) {
+    fn on_tracker_event(&mut self, _t: u64, e: TrackerEvent) {
         match e {
             TrackerEvent::TargetSelected(target) => {
                 tracing::info!(
@@ -188,10 +269,19 @@ impl SessionCore {
                     target.autopilot,
                     target.mavtype
                 );
-                self.gnss.note_autopilot(t);
                 if self.cfg.link.system_id == AutoOr::Auto {
                     self.adopt_system_id = Some(target.system);
                 }
+                if target.autopilot == MavAutopilot::MAV_AUTOPILOT_PX4 && self.switcher.enabled() {
+                    tracing::warn!(
+                        "sender.switch_source_set is ArduPilot's (EK3_SRCn_*): off on PX4, whose \
+                         EKF2 fuses vision alongside GNSS (EKF2_EV_CTRL)"
+                    );
+                }
+                self.params = Some(ParamCheck::new(expected_for(
+                    target.autopilot,
+                    self.cfg.sender.vision_source_set,
+                )));
                 self.events.push(SessionEvent::TargetSelected(target));
             }
             TrackerEvent::Rebooted(cause) => {
@@ -215,26 +305,63 @@ impl SessionCore {
         }
     }
 
-    fn on_gnss_transition(&mut self, tr: GnssTransition) {
+    fn on_gnss_transition(&mut self, t: u64, tr: GnssTransition) {
         if tr.to == GnssState::Degraded {
             tracing::warn!("{tr}");
+            let why = tr
+                .reasons
+                .first()
+                .map_or_else(|| "no report".to_string(), |r| r.to_string());
+            self.notify(t, OperatorEvent::GnssLost(why));
         } else {
             tracing::info!("{tr}");
+            if tr.from == GnssState::Degraded {
+                self.notify(t, OperatorEvent::GnssBack);
+            }
         }
         self.switcher.on_gnss(&tr);
         self.events.push(SessionEvent::Gnss(tr));
     }
 
-    fn on_switch_outcome(&mut self, out: SwitchOutcome) {
+    fn on_switch_outcome(&mut self, t: u64, out: SwitchOutcome) {
+        let ev = match out {
+            SwitchOutcome::Accepted { set, .. } if set == self.cfg.sender.vision_source_set => {
+                OperatorEvent::OnVision { set }
+            }
+            SwitchOutcome::Accepted { set, .. } => OperatorEvent::OnGnss { set },
+            SwitchOutcome::Rejected { set, result, .. } => OperatorEvent::SwitchFailed {
+                set,
+                why: format!(
+                    "refused ({})",
+                    format!("{result:?}").trim_start_matches("MAV_RESULT_")
+                ),
+            },
+            SwitchOutcome::TimedOut { set, .. } => OperatorEvent::SwitchFailed {
+                set,
+                why: "unanswered".into(),
+            },
+        };
+        self.notify(t, ev);
         match out {
             SwitchOutcome::Accepted { set, attempts } => {
                 tracing::info!("EKF source set {set} accepted (after {attempts} attempt(s))")
             }
-            SwitchOutcome::Rejected { set, result, .. } => {
-                tracing::warn!("EKF source set {set} refused by the autopilot: {result:?}")
-            }
-            SwitchOutcome::TimedOut { set, attempts } => tracing::warn!(
-                "EKF source set {set}: no COMMAND_ACK after {attempts} attempts; giving up"
+            SwitchOutcome::Rejected {
+                set,
+                result,
+                retry_in_s,
+                ..
+            } => tracing::warn!(
+                "EKF source set {set} refused by the autopilot: {result:?}; asking again in \
+                 {retry_in_s:.0} s"
+            ),
+            SwitchOutcome::TimedOut {
+                set,
+                attempts,
+                retry_in_s,
+            } => tracing::warn!(
+                "EKF source set {set}: no COMMAND_ACK after {attempts} attempts; asking again \
+                 in {retry_in_s:.0} s"
             ),
         }
         self.events.push(SessionEvent::SourceSwitch(out));
@@ -252,14 +379,19 @@ impl SessionCore {
         }
         self.tracker.poll(t, &mut self.outbox);
         if let Some(tr) = self.gnss.poll(t) {
-            self.on_gnss_transition(tr);
+            self.on_gnss_transition(t, tr);
         }
-        if link_up {
+        if let (Some(check), Some(target)) = (self.params.as_mut(), self.tracker.target()) {
+            for f in check.poll(t, &target, &mut self.outbox) {
+                self.on_param_finding(f);
+            }
+        }
+        if link_up && !self.is_px4() {
             let target = self.tracker.target();
-            let (cmd, outcome) = self.switcher.poll(t, target.as_ref());
+            let (cmd, outcome) = self.switcher.poll(t, target.as_ref(), self.estimate_ready);
             self.outbox.extend(cmd);
             if let Some(out) = outcome {
-                self.on_switch_outcome(out);
+                self.on_switch_outcome(t, out);
             }
         }
         let view = self.view();
@@ -281,3 +413,7 @@ impl SessionCore {
         }
     }
 }
+
+#[cfg(test)]
+#[path = "session_core_tests.rs"]
+mod tests;

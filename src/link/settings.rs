@@ -200,9 +200,21 @@ impl GnssSettings {
 pub enum SendMode {
     /// Only while GNSS is degraded.
     Degraded,
-    /// All the time, so ArduPilot keeps the external source aligned with GPS and a source
-    /// switch does not jump.
+    /// All the time (PX4 EKF2 then aligns the estimates to GNSS while GNSS is good; ArduPilot's
+    /// VISO_TYPE 1 backend does no such alignment, AP_VisualOdom_MAV.cpp, but its pre-arm
+    /// check wants estimates, AP_VisualOdom.cpp `pre_arm_check`).
     Always,
+}
+
+/// Which message carries the estimates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OutputMessage {
+    /// VISION_POSITION_ESTIMATE (102): ArduPilot and PX4.
+    VisionPositionEstimate,
+    /// ODOMETRY (331) in MAV_FRAME_LOCAL_NED with a quality: PX4 only (ArduPilot takes
+    /// ODOMETRY only in LOCAL_FRD / BODY_FRD and drops the rest, GCS_Common.cpp).
+    Odometry,
 }
 
 /// `[sender]`: VISION_POSITION_ESTIMATE policy, EKF source switching, origin setting.
@@ -211,6 +223,8 @@ pub enum SendMode {
 pub struct SenderSettings {
     /// `"degraded"` or `"always"`.
     pub send: SendMode,
+    /// `"vision_position_estimate"` or `"odometry"`.
+    pub message: OutputMessage,
     /// Most estimates per second.
     pub max_rate_hz: f64,
     /// An estimate older than this (frame capture to now) is not sent, milliseconds.
@@ -230,7 +244,7 @@ pub struct SenderSettings {
     /// Attempts of a command before giving up.
     pub command_attempts: u32,
     /// With no GPS_GLOBAL_ORIGIN from the autopilot and GNSS degraded, set the origin from
-    /// the model's site origin with SET_GPS_GLOBAL_ORIGIN.
+    /// the model's site origin (MAV_CMD_DO_SET_GLOBAL_ORIGIN, else SET_GPS_GLOBAL_ORIGIN).
     pub set_origin_if_missing: bool,
     /// How long the origin must stay missing before it is set, and between attempts, seconds.
     pub origin_retry_s: f64,
@@ -240,6 +254,7 @@ impl Default for SenderSettings {
     fn default() -> Self {
         SenderSettings {
             send: SendMode::Degraded,
+            message: OutputMessage::VisionPositionEstimate,
             max_rate_hz: 30.0,
             max_track_age_ms: 200.0,
             min_sigma_m: 0.1,

@@ -145,6 +145,9 @@ pub struct VehicleView {
     /// The receiver's horizontal and vertical accuracy (GPS_RAW_INT h_acc, v_acc, metres)
     /// when that position was taken, where it reports them.
     pub last_good_accuracy_m: Option<(f64, f64)>,
+    /// The EKF may be on its vision source set: a switch to it was sent and the switch back
+    /// to the GNSS set has not been acknowledged (estimates must keep flowing until then).
+    pub ekf_may_use_vision: bool,
 }
 
 impl Default for VehicleView {
@@ -160,6 +163,7 @@ impl Default for VehicleView {
             position: None,
             last_good_position: None,
             last_good_accuracy_m: None,
+            ekf_may_use_vision: false,
         }
     }
 }

@@ -9,8 +9,17 @@
 //!   pitch, yaw): indices 0, 6, 11 are the position variances, 15, 18, 20 the attitude ones.
 //!   ArduPilot folds 0/6/11 into one error figure; PX4 (EKF2_EV_NOISE_MD = 0) uses them per
 //!   axis. Zeros or NaN make autopilots ignore or over-trust the estimate, so σ is floored at
-//!   `min_sigma_m`; a ground camera measures no attitude, so the attitude variances are large
-//!   and the angles are the vehicle's own from its latest ATTITUDE.
+//!   `min_sigma_m`.
+//! - A ground camera measures no attitude, so roll, pitch and yaw are NaN: ArduPilot turns the
+//!   Euler angles into a quaternion (`AP_VisualOdom::handle_pose_estimate`, `from_euler`),
+//!   which is all NaN then, and `NavEKF3_core::writeExtNavData`
+//!   (AP_NavEKF3_Measurements.cpp) stores no yaw sample when `quat.is_nan()`; PX4's
+//!   mavlink_receiver builds `q` from the same angles and EKF2 (`UpdateExtVisionSample`,
+//!   EKF2.cpp) uses an orientation only when it is finite and of unit norm. Echoing the
+//!   vehicle's own ATTITUDE (as before) would let `EK3_SRCn_YAW = 6` fuse its own delayed yaw.
+//!   The attitude variances (15, 18, 20) stay finite: ArduPilot constrains them
+//!   (`constrain_float` in AP_VisualOdom_MAV.cpp), and a NaN there raises the internal error
+//!   `constraining_nan` (AP_Math.cpp), which blocks arming.
 //! - `reset_counter` tells the EKF the frame of reference changed: bumped only when the
 //!   vehicle view's `reset_epoch` changes (reboot, new EKF origin), never on re-acquiring the
 //!   drone. EKF3 resets its position to a sample whose counter changed, skipping its
@@ -24,7 +33,7 @@
 
 use super::apm::{self, MavMessage};
 use super::gnss_monitor::GnssState;
-use super::settings::{SendMode, SenderSettings};
+use super::settings::{OutputMessage, SendMode, SenderSettings};
 use super::vehicle::VehicleView;
 
 /// One position estimate from the camera pipeline.
@@ -44,7 +53,7 @@ pub struct PositionSample {
 /// Why an estimate was not sent.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum SkipReason {
-    /// `send = "degraded"` and GNSS is not degraded.
+    /// `send = "degraded"`, GNSS is not degraded and the EKF is not on its vision set.
     GnssNotDegraded,
     /// Older than `max_track_age_ms`.
     Stale { age_ms: f64 },
@@ -92,6 +101,44 @@ pub fn pose_covariance(sigma_m: [f64; 3], min_sigma_m: f64, attitude_var: f64) -
     c
 }
 
+/// ODOMETRY quality (1 worst .. 100 best) from the per-axis σ: 100 − 20 × the larger
+/// horizontal σ in metres (σ 0.5 m → 90, 2 m → 60), at least 1.
+pub fn quality(sigma_m: [f64; 3]) -> i8 {
+    let h = sigma_m[0].max(sigma_m[1]);
+    (100.0 - 20.0 * h).round().clamp(1.0, 100.0) as i8
+}
+
+/// The ODOMETRY carrying what `d` says: MAV_FRAME_LOCAL_NED pose (PX4's mavlink_receiver maps
+/// it to POSE_FRAME_NED), no orientation (NaN quaternion: EKF2 requires a finite unit one),
+/// no velocity (NaN, and a NaN first velocity covariance = unknown), estimator VISION.
+fn odometry(d: &apm::VISION_POSITION_ESTIMATE_DATA, quality: i8) -> apm::ODOMETRY_DATA {
+    let mut velocity_covariance = [0f32; 21];
+    velocity_covariance[0] = f32::NAN;
+    apm::ODOMETRY_DATA {
+        time_usec: d.usec,
+        x: d.x,
+        y: d.y,
+        z: d.z,
+        q: [f32::NAN; 4],
+        vx: f32::NAN,
+        vy: f32::NAN,
+        vz: f32::NAN,
+        rollspeed: f32::NAN,
+        pitchspeed: f32::NAN,
+        yawspeed: f32::NAN,
+        pose_covariance: d.covariance,
+        velocity_covariance,
+        frame_id: apm::MavFrame::MAV_FRAME_LOCAL_NED,
+        child_frame_id: apm::MavFrame::MAV_FRAME_BODY_FRD,
+        reset_counter: d.reset_counter,
+        estimator_type: apm::MavEstimatorType::MAV_ESTIMATOR_TYPE_VISION,
+        quality,
+    }
+}
+
+/// Roll, pitch, yaw sent: NaN, "not measured" (see the module notes).
+pub const NO_ATTITUDE: (f32, f32, f32) = (f32::NAN, f32::NAN, f32::NAN);
+
 /// Builds VISION_POSITION_ESTIMATE and applies the send policy. Pure: time comes in.
 #[derive(Debug, Clone)]
 pub struct VisionSender {
@@ -103,6 +150,8 @@ pub struct VisionSender {
     reset_counter: u8,
     last_epoch: Option<u32>,
     counters: SenderCounters,
+    /// An estimate went out since the last "track lost" ODOMETRY.
+    sent_since_lost: bool,
 }
 
 impl VisionSender {
@@ -116,6 +165,7 @@ impl VisionSender {
             reset_counter: 0,
             last_epoch: None,
             counters: SenderCounters::default(),
+            sent_since_lost: false,
         }
     }
 
@@ -157,10 +207,8 @@ impl VisionSender {
         let usec = s.capture_t_us.min(now_us).max(self.last_usec + 1);
         self.last_usec = usec;
         self.counters.sent += 1;
-        let (roll, pitch, yaw) = view
-            .attitude
-            .map(|a| (a.roll, a.pitch, a.yaw))
-            .unwrap_or((0.0, 0.0, 0.0));
+        self.sent_since_lost = true;
+        let (roll, pitch, yaw) = NO_ATTITUDE;
         Decision::Send(apm::VISION_POSITION_ESTIMATE_DATA {
             usec,
             x: s.ned_m[0] as f32,
@@ -186,9 +234,36 @@ impl VisionSender {
         view: &VehicleView,
     ) -> Result<MavMessage, SkipReason> {
         match self.decide(now_us, s, view) {
-            Decision::Send(d) => Ok(MavMessage::VISION_POSITION_ESTIMATE(d)),
+            Decision::Send(d) => Ok(match self.cfg.message {
+                OutputMessage::VisionPositionEstimate => MavMessage::VISION_POSITION_ESTIMATE(d),
+                OutputMessage::Odometry => MavMessage::ODOMETRY(odometry(&d, quality(s.sigma_m))),
+            }),
             Decision::Skip(r) => Err(r),
         }
+    }
+
+    /// With `message = "odometry"`, once after estimates went out and the track is lost:
+    /// an ODOMETRY with quality −1 ("failed") and a NaN position (which neither EKF uses) at
+    /// `now_us`.
+    pub fn track_lost_message(&mut self, now_us: u64) -> Option<MavMessage> {
+        if self.cfg.message != OutputMessage::Odometry || !self.sent_since_lost {
+            return None;
+        }
+        self.sent_since_lost = false;
+        let usec = now_us.max(self.last_usec + 1);
+        self.last_usec = usec;
+        let d = apm::VISION_POSITION_ESTIMATE_DATA {
+            usec,
+            x: f32::NAN,
+            y: f32::NAN,
+            z: f32::NAN,
+            roll: f32::NAN,
+            pitch: f32::NAN,
+            yaw: f32::NAN,
+            covariance: [f32::NAN; 21],
+            reset_counter: self.reset_counter,
+        };
+        Some(MavMessage::ODOMETRY(odometry(&d, -1)))
     }
 
     fn check(&mut self, now_us: u64, s: &PositionSample, view: &VehicleView) -> Option<SkipReason> {
@@ -204,7 +279,12 @@ impl VisionSender {
         if self.last_capture_us.is_some_and(|l| s.capture_t_us <= l) {
             return Some(SkipReason::NotNewer);
         }
-        if self.cfg.send == SendMode::Degraded && view.gnss != GnssState::Degraded {
+        // Until the switch back to the GNSS set is acknowledged the EKF may still be on
+        // ExtNav: stopping then would leave it with no position at all.
+        if self.cfg.send == SendMode::Degraded
+            && view.gnss != GnssState::Degraded
+            && !view.ekf_may_use_vision
+        {
             return Some(SkipReason::GnssNotDegraded);
         }
         // GCRA with a tolerance of half a period: the long-run rate never exceeds the cap,
@@ -269,7 +349,7 @@ mod tests {
         let d = send(&mut s, 1_010 * MS, &sample(1_000 * MS), &degraded());
         assert_eq!(d.usec, 1_000 * MS);
         assert_eq!((d.x, d.y, d.z), (10.0, -5.0, -20.0));
-        assert_eq!((d.roll, d.pitch, d.yaw), (0.05, -0.02, 1.2));
+        assert!(d.roll.is_nan() && d.pitch.is_nan() && d.yaw.is_nan());
         assert_eq!(d.covariance[0], 0.25);
         assert!((d.covariance[6] - 0.49).abs() < 1e-6);
         assert_eq!(d.covariance[11], 4.0);
@@ -283,6 +363,45 @@ mod tests {
             }
         }
         assert_eq!(d.reset_counter, 0);
+    }
+
+    #[test]
+    fn odometry_carries_the_estimate_with_a_quality_and_minus_one_when_lost() {
+        let mut s = VisionSender::new(SenderSettings {
+            message: OutputMessage::Odometry,
+            ..Default::default()
+        });
+        // Nothing sent yet: nothing to withdraw.
+        assert!(s.track_lost_message(50 * MS).is_none());
+        let m = s
+            .decide_message(110 * MS, &sample(100 * MS), &degraded())
+            .unwrap();
+        let MavMessage::ODOMETRY(o) = m else {
+            panic!("{m:?}")
+        };
+        assert_eq!(o.frame_id, apm::MavFrame::MAV_FRAME_LOCAL_NED);
+        assert_eq!((o.x, o.y, o.z, o.time_usec), (10.0, -5.0, -20.0, 100 * MS));
+        assert_eq!(o.quality, 86, "sigma 0.7 m horizontal");
+        assert!(o.q.iter().all(|q| q.is_nan()), "no orientation");
+        assert_eq!(o.pose_covariance[0], 0.25);
+        assert!(o.velocity_covariance[0].is_nan(), "velocity unknown");
+        let lost = s.track_lost_message(300 * MS).unwrap();
+        let MavMessage::ODOMETRY(l) = lost else {
+            panic!()
+        };
+        assert_eq!(l.quality, -1);
+        assert!(l.x.is_nan() && l.y.is_nan() && l.z.is_nan());
+        assert!(l.time_usec > o.time_usec);
+        assert!(s.track_lost_message(400 * MS).is_none(), "once per loss");
+        assert_eq!(quality([5.0, 1.0, 9.0]), 1);
+        assert_eq!(quality([0.0, 0.0, 9.0]), 100);
+        // Counter-check: the default message is VISION_POSITION_ESTIMATE, never withdrawn.
+        let mut v = VisionSender::new(SenderSettings::default());
+        assert!(matches!(
+            v.decide_message(110 * MS, &sample(100 * MS), &degraded()),
+            Ok(MavMessage::VISION_POSITION_ESTIMATE(_))
+        ));
+        assert!(v.track_lost_message(300 * MS).is_none());
     }
 
     #[test]
@@ -429,16 +548,62 @@ mod tests {
         assert_eq!(s.reset_counter(), 2);
     }
 
+    /// ArduPilot's path from the message to a stored ExtNav yaw sample, step by step:
+    /// `Quaternion::from_euler(roll, pitch, yaw)` (quaternion.cpp), then
+    /// `writeExtNavData` stores a yaw only if `!quat.is_nan() && !isnan(angErr)`
+    /// (AP_NavEKF3_Measurements.cpp), with angErr = cbrt(c15² + c18² + c20²) floored and
+    /// capped by `constrain_float` (AP_VisualOdom_MAV.cpp), which is NaN-safe only with
+    /// finite input.
+    fn ardupilot_stores_yaw(d: &apm::VISION_POSITION_ESTIMATE_DATA) -> bool {
+        let (r, p, y) = (d.roll / 2.0, d.pitch / 2.0, d.yaw / 2.0);
+        let q = [
+            r.cos() * p.cos() * y.cos() + r.sin() * p.sin() * y.sin(),
+            r.sin() * p.cos() * y.cos() - r.cos() * p.sin() * y.sin(),
+            r.cos() * p.sin() * y.cos() + r.sin() * p.cos() * y.sin(),
+            r.cos() * p.cos() * y.sin() - r.sin() * p.sin() * y.cos(),
+        ];
+        let c = &d.covariance;
+        let ang_err = (c[15] * c[15] + c[18] * c[18] + c[20] * c[20]).cbrt();
+        !q.iter().any(|v| v.is_nan()) && !ang_err.is_nan()
+    }
+
+    /// PX4 EKF2 (`UpdateExtVisionSample`): orientation valid when finite and of unit norm.
+    fn px4_uses_orientation(d: &apm::VISION_POSITION_ESTIMATE_DATA) -> bool {
+        let (r, p, y) = (d.roll as f64, d.pitch as f64, d.yaw as f64);
+        let q = nalgebra::UnitQuaternion::from_euler_angles(r, p, y);
+        let v = q.coords;
+        v.iter().all(|x| x.is_finite()) && (v.norm() - 1.0).abs() < 1e-5
+    }
+
     #[test]
-    fn no_attitude_means_zero_angles_with_large_variance() {
+    fn the_sent_attitude_can_never_be_fused() {
         let mut s = VisionSender::new(SenderSettings::default());
-        let v = VehicleView {
+        let with = degraded();
+        let without = VehicleView {
             attitude: None,
             ..degraded()
         };
-        let d = send(&mut s, 100 * MS, &sample(100 * MS), &v);
-        assert_eq!((d.roll, d.pitch, d.yaw), (0.0, 0.0, 0.0));
-        assert_eq!(d.covariance[20], 10.0);
-        assert!(s.decide_message(200 * MS, &sample(200 * MS), &v).is_ok());
+        for (i, v) in [with, without].iter().enumerate() {
+            let t = (100 + 100 * i as u64) * MS;
+            let d = send(&mut s, t, &sample(t), v);
+            assert!(!ardupilot_stores_yaw(&d), "{d:?}");
+            assert!(!px4_uses_orientation(&d), "{d:?}");
+            // The angle variances stay finite (a NaN is an ArduPilot internal error), and the
+            // position is whole: EKF3 drops a sample with any NaN position or posErr.
+            for i in [0, 6, 11, 15, 18, 20] {
+                assert!(d.covariance[i].is_finite() && d.covariance[i] > 0.0);
+            }
+            assert!(d.x.is_finite() && d.y.is_finite() && d.z.is_finite());
+        }
+        // Counter-check: the vehicle's own attitude echoed back, as sent before, would be
+        // stored by EKF3 (and fused with EK3_SRCn_YAW = 6) and used by EKF2.
+        let a = with.attitude.unwrap();
+        let mut echoed = send(&mut s, 400 * MS, &sample(400 * MS), &with);
+        (echoed.roll, echoed.pitch, echoed.yaw) = (a.roll, a.pitch, a.yaw);
+        assert!(ardupilot_stores_yaw(&echoed));
+        assert!(px4_uses_orientation(&echoed));
+        // ... and so would zeros with a finite variance (the old no-ATTITUDE case).
+        (echoed.roll, echoed.pitch, echoed.yaw) = (0.0, 0.0, 0.0);
+        assert!(ardupilot_stores_yaw(&echoed));
     }
 }

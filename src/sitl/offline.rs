@@ -190,6 +190,7 @@ pub fn fly_offline<V: SimVehicle>(
     };
     let mut pipeline = VisionPipeline::new(&settings.vision, &settings.tracking);
     let mut core = BridgeCore::new(settings, estimator);
+    let mut notifier = crate::link::operator::Notifier::default();
     core.check_source(source.info().width, source.info().height)?;
     let mut report = BridgeReport::default();
     let (mut latency, mut processing) = (Vec::new(), Vec::new());
@@ -214,6 +215,16 @@ pub fn fly_offline<V: SimVehicle>(
         report.tracked_frames += obs.is_some() as u64;
         let view = wire.session.view();
         let out = core.on_frame(setup.start_us + decided, frame.t_us, obs.as_ref(), &view);
+        wire.session.set_estimate_ready(core.estimate_ready());
+        let mut extra: Vec<MavMessage> = core
+            .take_events()
+            .iter()
+            .filter_map(|e| notifier.message(setup.start_us + decided, e))
+            .collect();
+        extra.extend(core.take_messages());
+        for m in extra {
+            wire.deliver_to_vehicle(decided, &m);
+        }
         frames.push(FrameRecord {
             t_us: frame.t_us,
             prior,

@@ -13,7 +13,11 @@
 //! - SET_GPS_GLOBAL_ORIGIN (48) and MAV_CMD_DO_SET_GLOBAL_ORIGIN (611): EKF3 takes an external
 //!   origin only while it has none (`setOrigin` refuses once `validOrigin`); either way the
 //!   vehicle then reports its origin with GPS_GLOBAL_ORIGIN, as the message spec asks
-//!   ("irrespective of whether the origin is changed");
+//!   ("irrespective of whether the origin is changed"). 611 is handled only as COMMAND_INT
+//!   (`handle_command_int_packet`); as COMMAND_LONG it is UNSUPPORTED;
+//! - PARAM_REQUEST_READ (by name; index −1): PARAM_VALUE with the value
+//!   ([`CommandTarget::param`]), nothing for an unknown name (ArduPilot's
+//!   `handle_param_request_read` sends nothing then either);
 //! - any other command: UNSUPPORTED.
 
 use mavlink::MavHeader;
@@ -67,6 +71,26 @@ pub trait CommandTarget {
     fn interval_us(&self, msg_id: u32) -> i32;
     /// Would the EKF take an external origin now (it has none yet)?
     fn accepts_origin(&self) -> bool;
+    /// The value of parameter `name`, if the vehicle has it. By default those of a vehicle
+    /// set up as `config/ardupilot-extnav.parm` says (ArduPilot's defaults otherwise
+    /// unknown here).
+    fn param(&self, name: &str) -> Option<f32> {
+        shipped_param(name)
+    }
+}
+
+/// The set-up file groundcam ships for ArduPilot.
+pub const ARDUPILOT_PARM: &str = include_str!("../../config/ardupilot-extnav.parm");
+
+/// A parameter's value in [`ARDUPILOT_PARM`] (`NAME,VALUE` lines, `#` comments).
+pub fn shipped_param(name: &str) -> Option<f32> {
+    ARDUPILOT_PARM.lines().find_map(|l| {
+        let l = l.split('#').next()?.trim();
+        let (n, v) = l
+            .split_once(',')
+            .or_else(|| l.split_once(char::is_whitespace))?;
+        (n.trim() == name).then(|| v.trim().parse().ok())?
+    })
 }
 
 /// Answer `msg` from `from`.
@@ -88,6 +112,35 @@ pub fn respond(me: &impl CommandTarget, from: &MavHeader, msg: &MavMessage) -> R
             Response {
                 replies: vec![],
                 effects,
+            }
+        }
+        MavMessage::PARAM_REQUEST_READ(r) if for_us(r.target_system, r.target_component) => {
+            let name = r.param_id.to_str().unwrap_or("").trim_end_matches('\0');
+            let replies = me
+                .param(name)
+                .map(|value| {
+                    MavMessage::PARAM_VALUE(apm::PARAM_VALUE_DATA {
+                        param_value: value,
+                        param_count: 1,
+                        param_index: u16::MAX,
+                        param_id: name.into(),
+                        param_type: apm::MavParamType::MAV_PARAM_TYPE_REAL32,
+                    })
+                })
+                .into_iter()
+                .collect();
+            Response {
+                replies,
+                effects: vec![],
+            }
+        }
+        MavMessage::COMMAND_LONG(c)
+            if for_us(c.target_system, c.target_component)
+                && c.command == MavCmd::MAV_CMD_DO_SET_GLOBAL_ORIGIN =>
+        {
+            Response {
+                replies: vec![ack_to(from, c.command, MavResult::MAV_RESULT_UNSUPPORTED)],
+                effects: vec![],
             }
         }
         MavMessage::COMMAND_LONG(c) if for_us(c.target_system, c.target_component) => {
@@ -179,16 +232,20 @@ fn command(
         }
         _ => MavResult::MAV_RESULT_UNSUPPORTED,
     };
-    let mut replies = vec![MavMessage::COMMAND_ACK(apm::COMMAND_ACK_DATA {
-        command: cmd,
+    let mut replies = vec![ack_to(from, cmd, result)];
+    replies.extend(after);
+    Response { replies, effects }
+}
+
+fn ack_to(from: &MavHeader, command: MavCmd, result: MavResult) -> MavMessage {
+    MavMessage::COMMAND_ACK(apm::COMMAND_ACK_DATA {
+        command,
         result,
         progress: 0,
         result_param2: 0,
         target_system: from.system_id as u8,
         target_component: from.component_id,
-    })];
-    replies.extend(after);
-    Response { replies, effects }
+    })
 }
 
 #[cfg(test)]
@@ -400,5 +457,40 @@ mod tests {
         assert!(matches!(r.effects[0], Effect::SetOrigin(_)));
         let r = respond(&Me { has_origin: true }, &bridge(), &cmd);
         assert_eq!(ack(&r).1, MavResult::MAV_RESULT_FAILED);
+        // As COMMAND_LONG ArduPilot does not know the command.
+        let r = respond(
+            &Me { has_origin: false },
+            &bridge(),
+            &long(MavCmd::MAV_CMD_DO_SET_GLOBAL_ORIGIN, 0.0, 0.0, (1, 1)),
+        );
+        assert_eq!(ack(&r).1, MavResult::MAV_RESULT_UNSUPPORTED);
+        assert!(r.effects.is_empty());
+    }
+
+    #[test]
+    fn parameters_are_read_by_name() {
+        let read = |name: &str| {
+            MavMessage::PARAM_REQUEST_READ(apm::PARAM_REQUEST_READ_DATA {
+                param_index: -1,
+                target_system: 1,
+                target_component: 1,
+                param_id: name.into(),
+            })
+        };
+        let r = respond(&Me { has_origin: true }, &bridge(), &read("EK3_SRC2_YAW"));
+        match &r.replies[..] {
+            [MavMessage::PARAM_VALUE(v)] => {
+                assert_eq!(v.param_id.to_str().unwrap(), "EK3_SRC2_YAW");
+                assert_eq!(v.param_value, 1.0);
+            }
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(shipped_param("VISO_TYPE"), Some(1.0));
+        assert_eq!(shipped_param("EK3_SRC_OPTIONS"), Some(0.0));
+        assert!(
+            respond(&Me { has_origin: true }, &bridge(), &read("NO_SUCH"))
+                .replies
+                .is_empty()
+        );
     }
 }
