@@ -9,9 +9,10 @@ use std::time::Duration;
 use common::{wait_state, within};
 use groundcam::clock::SystemClock;
 use groundcam::config::Settings;
+use groundcam::link::param_check::Finding;
 use groundcam::link::{
     AutopilotLink, LinkOptions, LinkState, LinkUrl, MavLink, PositionSample, Session,
-    SessionConfig, VisionSender,
+    SessionConfig, SessionEvent, VisionSender,
 };
 use tokio::io::AsyncReadExt;
 
@@ -39,6 +40,7 @@ async fn pymavlink_autopilot_accepts_everything_groundcam_sends() {
         SessionConfig::from_settings(&settings, None),
     );
     session.set_estimate_ready(true);
+    let mut events = session.events();
     let mut sender = VisionSender::new(settings.sender.clone());
     let sigma = [0.5, 0.8, 2.0];
 
@@ -98,5 +100,26 @@ async fn pymavlink_autopilot_accepts_everything_groundcam_sends() {
     // pymavlink decoded every estimate the sender produced after the switch to no fix.
     assert!(sender.counters().sent >= report["estimates"].as_u64().unwrap());
     assert_eq!(sender.counters().non_finite, 0);
+    // The parameter check read pymavlink's PARAM_VALUE answers and named the one wrong value.
+    let mut findings = Vec::new();
+    while let Ok(e) = events.try_recv() {
+        if let SessionEvent::Param(f) = e {
+            findings.push(f);
+        }
+    }
+    let wrong: Vec<String> = findings
+        .iter()
+        .filter_map(|f| match f {
+            Finding::Wrong { name, value, .. } => Some(format!("{name}={value}")),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(wrong, vec!["EK3_SRC2_YAW=0".to_string()], "{findings:?}");
+    let ok = findings
+        .iter()
+        .filter(|f| matches!(f, Finding::Ok { .. }))
+        .count();
+    assert_eq!(ok, 6, "{findings:?}");
+    assert!(report["timesync_answers"].as_u64().unwrap() >= 3);
     eprintln!("pymavlink report: {report}");
 }

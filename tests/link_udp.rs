@@ -113,11 +113,15 @@ async fn udpin_session_learns_the_vehicle_and_requests_what_is_missing() {
             },
         )
         .await;
-    // GPS_RAW_INT (5 Hz) and ATTITUDE (25 Hz) arrive fast enough and are left alone.
-    assert!(
-        !wanted.iter().any(|(id, _)| *id == 24 || *id == 30),
-        "{wanted:?}"
-    );
+    // Every stream is asked for once at once; GPS_RAW_INT (5 Hz) and ATTITUDE (25 Hz) arrive
+    // fast enough and are not asked for again.
+    for id in [24, 30] {
+        assert_eq!(
+            wanted.iter().filter(|(i, _)| *i == id).count(),
+            1,
+            "{wanted:?}"
+        );
+    }
     // The fake honours the request: GLOBAL_POSITION_INT now reaches us.
     within(5.0, "GLOBAL_POSITION_INT after the request", async {
         while let Some(r) = inbox.recv().await {
@@ -251,7 +255,8 @@ async fn estimates_flow_only_while_gnss_is_degraded_and_sources_switch() {
         .filter(|m| m.msg.message_id() == 102)
         .all(|m| m.at > fix_lost));
     for (got, (sent, gnss)) in heard.iter().zip(&cam.sent) {
-        assert_eq!(got, sent);
+        // Debug form: the NaN angles compare equal there.
+        assert_eq!(format!("{got:?}"), format!("{sent:?}"));
         assert_eq!(*gnss, GnssState::Degraded);
     }
     for w in heard.windows(2) {
@@ -260,10 +265,9 @@ async fn estimates_flow_only_while_gnss_is_degraded_and_sources_switch() {
     let d = &heard[0];
     assert!((d.covariance[0] - 0.16).abs() < 1e-6 && (d.covariance[6] - 0.36).abs() < 1e-6);
     assert!((d.covariance[11] - 2.25).abs() < 1e-6);
-    assert_eq!(
-        (d.pitch, d.yaw),
-        (-0.01, 1.25),
-        "attitude from the vehicle's ATTITUDE"
+    assert!(
+        d.roll.is_nan() && d.pitch.is_nan() && d.yaw.is_nan(),
+        "no attitude: a ground camera measures none"
     );
     assert_eq!(cam.latencies_us.len(), cam.sent.len());
 
@@ -283,7 +287,8 @@ async fn estimates_flow_only_while_gnss_is_degraded_and_sources_switch() {
         }
     );
 
-    // Recovery (1 s of good fixes here): back to the GNSS set, and the estimates stop.
+    // Recovery (1 s of good fixes here): back to the GNSS set, and the estimates stop once
+    // the autopilot has acknowledged it.
     ap.set_fix(apm::GpsFixType::GPS_FIX_TYPE_RTK_FIXED);
     camera_frames(&link, &clock, &session, &mut sender, &mut cam, |v, _| {
         v.gnss == GnssState::Good
@@ -293,6 +298,10 @@ async fn estimates_flow_only_while_gnss_is_degraded_and_sources_switch() {
         h.iter()
             .any(|m| matches!(&m.msg, MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_SET_EKF_SOURCE_SET && c.param1 == 1.0))
             .then_some(())
+    })
+    .await;
+    camera_frames(&link, &clock, &session, &mut sender, &mut cam, |v, _| {
+        !v.ekf_may_use_vision
     })
     .await;
     let n = cam.sent.len();

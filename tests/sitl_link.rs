@@ -316,7 +316,8 @@ fn replies(frames: &[groundcam::sitl::peer::PeerFrame]) -> u64 {
         .iter()
         .filter(|f| f.direction == groundcam::sitl::peer::Direction::Sent)
         .filter(|f| match f.message {
-            MavMessage::COMMAND_ACK(_) => true,
+            // ACKs, and PARAM_VALUE for the bridge's start-up parameter check.
+            MavMessage::COMMAND_ACK(_) | MavMessage::PARAM_VALUE(_) => true,
             // The log's own origin is due at 0; answers to REQUEST_MESSAGE come later.
             MavMessage::GPS_GLOBAL_ORIGIN(_) => f.due_us != Some(0),
             _ => false,

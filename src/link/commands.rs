@@ -387,7 +387,9 @@ impl OriginSetter {
                 },
             ));
         }
-        self.awaiting_ack_since = Some(t_us);
+        // The first unanswered command counts: with origin_retry_s shorter than the ACK
+        // timeout a resend must not restart the wait.
+        self.awaiting_ack_since.get_or_insert(t_us);
         Some(MavMessage::COMMAND_INT(apm::COMMAND_INT_DATA {
             command: MavCmd::MAV_CMD_DO_SET_GLOBAL_ORIGIN,
             frame: apm::MavFrame::MAV_FRAME_GLOBAL,
@@ -697,6 +699,17 @@ mod tests {
             o.poll(6 * S, 0, &view, Some(SITE)),
             Some(MavMessage::SET_GPS_GLOBAL_ORIGIN(_))
         ));
+        // Resends faster than the ACK timeout do not restart the wait.
+        let mut o = OriginSetter::from_settings(&SenderSettings {
+            set_origin_if_missing: true,
+            origin_retry_s: 0.5,
+            ..Default::default()
+        });
+        let kinds: Vec<bool> = (0..8)
+            .filter_map(|i| o.poll(i * S / 4, 0, &view, Some(SITE)))
+            .map(|m| matches!(m, MavMessage::COMMAND_INT(_)))
+            .collect();
+        assert_eq!(kinds, vec![true, true, false]);
     }
 
     #[test]

@@ -4,7 +4,11 @@ It connects with `udpout:127.0.0.1:PORT` to groundcam's `udpin`, sends HEARTBEAT
 GPS_RAW_INT (RTK fixed, then no fix) and ATTITUDE, answers COMMAND_LONG with COMMAND_ACK and
 GPS_GLOBAL_ORIGIN requests with the origin, and checks everything groundcam sends:
 its HEARTBEAT, the SET_MESSAGE_INTERVAL and REQUEST_MESSAGE commands, VISION_POSITION_ESTIMATE
-(fields, covariance, rate, silence while GNSS is good) and MAV_CMD_SET_EKF_SOURCE_SET.
+(fields, covariance, NaN attitude, rate, silence while GNSS is good) and
+MAV_CMD_SET_EKF_SOURCE_SET. It also sends TIMESYNC requests (tc1 = 0) and checks the answers
+against the MAVLink spec (tc1 = groundcam's time, ts1 echoed, targeted to us), and answers
+groundcam's PARAM_REQUEST_READ with real PARAM_VALUE messages (EK3_SRC2_YAW left at
+ArduPilot's default 0, which groundcam must report; the Rust side checks that).
 Prints one JSON object; exits 0 when every check passed, 1 otherwise.
 """
 import argparse
@@ -32,7 +36,12 @@ mav = m.mav
 A = mavutil.mavlink
 errors = []
 report = {"heartbeat": None, "intervals": {}, "origin_requests": 0, "estimates": 0,
-          "estimates_while_good": 0, "switch": None, "rate_hz": None}
+          "estimates_while_good": 0, "switch": None, "rate_hz": None, "timesync_answers": 0,
+          "params_read": []}
+# The vehicle's parameters: set up as config/ardupilot-extnav.parm says, but for EK3_SRC2_YAW.
+params = {"VISO_TYPE": 1, "EK3_SRC2_POSXY": 6, "EK3_SRC2_VELXY": 0, "EK3_SRC2_VELZ": 0,
+          "EK3_SRC2_POSZ": 1, "EK3_SRC2_YAW": 0, "EK3_SRC_OPTIONS": 0}
+timesync_sent = set()
 
 
 def check(cond, msg):
@@ -41,7 +50,7 @@ def check(cond, msg):
 
 
 start = time.monotonic()
-next_hb = next_gps = next_att = start
+next_hb = next_gps = next_att = next_ts = start
 fix = 6
 bad_since = None
 vpe_times, vpe_usec = [], []
@@ -58,6 +67,11 @@ while time.monotonic() - start < a.timeout_s:
         next_gps = now + 0.2
         mav.gps_raw_int_send(boot_ms * 1000, fix, 473977419, 85455938, 500000, 70, 110, 0, 0,
                              17 if fix >= 3 else 0, 0, 15, 25, 40, 0, 0)
+    if now >= next_ts:
+        next_ts = now + 0.5
+        ts1 = time.monotonic_ns()
+        timesync_sent.add(ts1)
+        mav.timesync_send(0, ts1)
     if now >= next_att:
         next_att = now + 0.05
         mav.attitude_send(boot_ms, 0.01, -0.02, 1.5, 0, 0, 0)
@@ -77,6 +91,26 @@ while time.monotonic() - start < a.timeout_s:
         report["heartbeat"] = dict(type=msg.type, autopilot=msg.autopilot, base_mode=msg.base_mode,
                                    system=src[0], component=src[1],
                                    version=msg.get_msgbuf()[0])
+    elif t == "TIMESYNC":
+        report["timesync_answers"] += 1
+        check(msg.tc1 > 0, f"TIMESYNC answer tc1 = {msg.tc1}")
+        check(msg.ts1 in timesync_sent, f"TIMESYNC answer ts1 = {msg.ts1} is not one we sent")
+        # target_system/target_component are MAVLink 2 extension fields (bytes 16, 17 of the
+        # payload) that this pymavlink's TIMESYNC definition predates: read them raw.
+        buf = msg.get_msgbuf()
+        payload = bytes(buf[10:10 + buf[1]]) + bytes(18)
+        check((payload[16], payload[17]) == (1, 1),
+              f"TIMESYNC answer targeted to {payload[16]}/{payload[17]}")
+        check(src == (1, 197), f"TIMESYNC answer from {src}")
+    elif t == "PARAM_REQUEST_READ":
+        name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id
+        check((msg.target_system, msg.target_component) == (1, 1), f"PARAM_REQUEST_READ to "
+              f"{msg.target_system}/{msg.target_component}")
+        check(msg.param_index == -1, f"PARAM_REQUEST_READ by index {msg.param_index}")
+        report["params_read"].append(name)
+        if name in params:
+            mav.param_value_send(name.encode(), float(params[name]),
+                                 A.MAV_PARAM_TYPE_INT8, 900, list(params).index(name))
     elif t == "COMMAND_LONG":
         check((msg.target_system, msg.target_component) == (1, 1),
               f"command {msg.command} addressed to {msg.target_system}/{msg.target_component}")
@@ -107,11 +141,12 @@ while time.monotonic() - start < a.timeout_s:
             check(c[i] == 0.0, f"off-diagonal covariance[{i}] = {c[i]}")
         check(abs(msg.x - a.expect_x) < 1e-4 and math.isfinite(msg.y) and math.isfinite(msg.z),
               f"position {msg.x} {msg.y} {msg.z}")
-        check(abs(msg.yaw - 1.5) < 1e-6 and abs(msg.pitch + 0.02) < 1e-6,
-              "roll/pitch/yaw taken from our ATTITUDE")
+        check(math.isnan(msg.roll) and math.isnan(msg.pitch) and math.isnan(msg.yaw),
+              f"roll/pitch/yaw {msg.roll} {msg.pitch} {msg.yaw}: a ground camera measures none")
         check(msg.reset_counter == 0, f"reset_counter {msg.reset_counter}")
         check(src == (1, 197), f"estimate from {src}")
-    if report["estimates"] >= a.min_estimates and report["switch"]:
+    if report["estimates"] >= a.min_estimates and report["switch"] \
+            and report["timesync_answers"] >= 3 and set(params) <= set(report["params_read"]):
         break
 
 check(report["heartbeat"] is not None, "no HEARTBEAT from groundcam")
@@ -122,7 +157,9 @@ check(hb.get("base_mode") == 0, f"heartbeat base_mode {hb.get('base_mode')}")
 check((hb.get("system"), hb.get("component")) == (1, 197), "heartbeat ids")
 check(hb.get("version") == 0xFD, "heartbeat sent as MAVLink 2")
 check(report["intervals"].get("33") == 100000.0, f"GLOBAL_POSITION_INT interval {report['intervals']}")
-check(report["intervals"].get("30") is None, "ATTITUDE arrives at 20 Hz and must not be requested")
+check(report["intervals"].get("24") == 200000.0, f"GPS_RAW_INT interval {report['intervals']}")
+check(report["timesync_answers"] >= 3, f"{report['timesync_answers']} TIMESYNC answers")
+check(set(params) <= set(report["params_read"]), f"parameters read: {report['params_read']}")
 check(report["origin_requests"] >= 1, "no GPS_GLOBAL_ORIGIN request")
 check(report["estimates_while_good"] == 0, f"{report['estimates_while_good']} estimates while GNSS good")
 check(report["estimates"] >= a.min_estimates, f"only {report['estimates']} estimates")
