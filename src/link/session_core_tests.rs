@@ -363,3 +363,96 @@ fn timesync_requests_are_answered_per_spec() {
         );
     }
 }
+
+fn statustexts(sim: &Sim) -> Vec<(apm::MavSeverity, String)> {
+    sim.sent
+        .iter()
+        .filter_map(|(_, m)| match m {
+            MavMessage::STATUSTEXT(s) => {
+                Some((s.severity, s.text.to_str().unwrap_or("").to_string()))
+            }
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn the_pilot_is_told_of_gnss_loss_and_each_source_switch() {
+    use apm::MavSeverity::*;
+    let mut sim = Sim::new(true);
+    let mut world = vehicle(|t| !(2 * S..5 * S).contains(&t), |_| false);
+    sim.run(20 * S, &mut world);
+    let texts = statustexts(&sim);
+    let want = [
+        (MAV_SEVERITY_WARNING, "groundcam: GNSS bad: GPS1 fix type 1"),
+        (MAV_SEVERITY_WARNING, "groundcam: EKF on camera (src set 2)"),
+        (MAV_SEVERITY_NOTICE, "groundcam: GNSS good again"),
+        (
+            MAV_SEVERITY_NOTICE,
+            "groundcam: EKF back on GPS (src set 1)",
+        ),
+    ];
+    let got: Vec<(apm::MavSeverity, &str)> = texts.iter().map(|(s, t)| (*s, t.as_str())).collect();
+    assert_eq!(got, want);
+    // Counter-check: without switching, only the GNSS changes are told.
+    let mut sim = Sim::new(false);
+    let mut world = vehicle(|t| !(2 * S..5 * S).contains(&t), |_| false);
+    sim.run(20 * S, &mut world);
+    assert_eq!(statustexts(&sim).len(), 2);
+}
+
+#[test]
+fn the_parameter_check_reads_and_reports_at_start_up_without_holding_anything() {
+    use crate::link::param_check::Finding;
+    let mut sim = Sim::new(true);
+    let mut world = vehicle(|t| t < 2 * S, |_| false);
+    let mut answered = false;
+    sim.run(8 * S, |t, set| {
+        let mut m = world(t, set);
+        if !answered && t >= 2 * S {
+            answered = true;
+            // ArduPilot's default yaw source for set 2, and a correct VISO_TYPE.
+            for (name, v) in [("EK3_SRC2_YAW", 0.0), ("VISO_TYPE", 1.0)] {
+                m.push(MavMessage::PARAM_VALUE(apm::PARAM_VALUE_DATA {
+                    param_value: v,
+                    param_count: 1000,
+                    param_index: 3,
+                    param_id: name.into(),
+                    param_type: apm::MavParamType::MAV_PARAM_TYPE_INT8,
+                }));
+            }
+        }
+        m
+    });
+    let reads = sim
+        .sent
+        .iter()
+        .filter(|(t, m)| *t == S && matches!(m, MavMessage::PARAM_REQUEST_READ(_)))
+        .count();
+    assert_eq!(reads, 7, "asked for at once, by name");
+    let findings: Vec<Finding> = sim
+        .core
+        .take_events()
+        .into_iter()
+        .filter_map(|e| match e {
+            SessionEvent::Param(f) => Some(f),
+            _ => None,
+        })
+        .collect();
+    assert!(findings.iter().any(
+        |f| matches!(f, Finding::Wrong { name, value, .. } if name == "EK3_SRC2_YAW" && *value == 0.0)
+    ));
+    assert!(findings
+        .iter()
+        .any(|f| matches!(f, Finding::Ok { name, .. } if name == "VISO_TYPE")));
+    // The five never answered are reported as such after their attempts; meanwhile GNSS was
+    // judged and the switch went out as usual.
+    assert_eq!(
+        findings
+            .iter()
+            .filter(|f| matches!(f, Finding::Unanswered { .. }))
+            .count(),
+        5
+    );
+    assert_eq!(sim.switches.first().map(|s| s.1), Some(2));
+}
