@@ -218,6 +218,44 @@ mod tests {
     }
 
     #[test]
+    fn the_ned_convention_follows_the_autopilot_heard() {
+        use crate::link::apm::MavAutopilot;
+        let site = GeoOrigin::new(47.0, 8.0, 500.0);
+        // An EKF origin 5.5 km away: the two autopilots' spheres differ by metres there.
+        let far = GeoPoint {
+            lat_deg: 47.05,
+            lon_deg: 8.0,
+            alt_msl_m: 500.0,
+        };
+        let (p, s) = (
+            Vector3::new(300.0, 200.0, -20.0),
+            Vector3::new(1.0, 1.0, 1.0),
+        );
+        let mut est = Estimator::new(
+            model().0,
+            Some(site),
+            SmootherSettings::default(),
+            NedConvention::ArduPilot,
+        )
+        .following_autopilot();
+        let (ardupilot, _) = est.to_ekf(&p, &s, Some(far)).unwrap();
+        est.set_autopilot(Some(MavAutopilot::MAV_AUTOPILOT_PX4));
+        assert_eq!(est.convention(), NedConvention::Px4);
+        let (px4, _) = est.to_ekf(&p, &s, Some(far)).unwrap();
+        assert!((ardupilot - px4).norm() > 0.5, "{ardupilot} {px4}");
+        // Counter-check: a fixed convention stays whatever the autopilot.
+        let mut fixed = Estimator::new(
+            model().0,
+            Some(site),
+            SmootherSettings::default(),
+            NedConvention::ArduPilot,
+        );
+        fixed.set_autopilot(Some(MavAutopilot::MAV_AUTOPILOT_PX4));
+        assert_eq!(fixed.convention(), NedConvention::ArduPilot);
+        assert_eq!(fixed.to_ekf(&p, &s, Some(far)).unwrap().0, ardupilot);
+    }
+
+    #[test]
     fn converts_to_the_ekf_origin_and_resets_on_a_new_track() {
         let (m, cam) = model();
         let site = GeoOrigin::new(47.0, 8.0, 500.0);
