@@ -35,8 +35,8 @@ pub struct LinkSettings {
     /// Window over which stream rates are judged, and first retry delay of a request that
     /// did not help (the delay doubles up to 30 s), seconds.
     pub request_retry_s: f64,
-    /// Rates asked for with MAV_CMD_SET_MESSAGE_INTERVAL when a stream arrives at less than
-    /// half of it, Hz.
+    /// Rates asked for with MAV_CMD_SET_MESSAGE_INTERVAL once the autopilot is heard and
+    /// again when a stream arrives at less than half of it, Hz.
     pub gps_raw_hz: f64,
     pub global_position_hz: f64,
     pub attitude_hz: f64,
