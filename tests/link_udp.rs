@@ -63,6 +63,7 @@ async fn udpin_session_learns_the_vehicle_and_requests_what_is_missing() {
         clock.clone(),
         SessionConfig::from_settings(&Settings::default(), None),
     );
+    session.set_estimate_ready(true);
     let mut inbox = link.subscribe();
 
     let v = wait_view(&session, "target, origin and good GNSS", |v| {
@@ -112,11 +113,15 @@ async fn udpin_session_learns_the_vehicle_and_requests_what_is_missing() {
             },
         )
         .await;
-    // GPS_RAW_INT (5 Hz) and ATTITUDE (25 Hz) arrive fast enough and are left alone.
-    assert!(
-        !wanted.iter().any(|(id, _)| *id == 24 || *id == 30),
-        "{wanted:?}"
-    );
+    // Every stream is asked for once at once; GPS_RAW_INT (5 Hz) and ATTITUDE (25 Hz) arrive
+    // fast enough and are not asked for again.
+    for id in [24, 30] {
+        assert_eq!(
+            wanted.iter().filter(|(i, _)| *i == id).count(),
+            1,
+            "{wanted:?}"
+        );
+    }
     // The fake honours the request: GLOBAL_POSITION_INT now reaches us.
     within(5.0, "GLOBAL_POSITION_INT after the request", async {
         while let Some(r) = inbox.recv().await {
@@ -192,6 +197,7 @@ async fn estimates_flow_only_while_gnss_is_degraded_and_sources_switch() {
         clock.clone(),
         SessionConfig::from_settings(&settings, None),
     );
+    session.set_estimate_ready(true);
     let mut events = session.events();
     let mut sender = VisionSender::new(settings.sender.clone());
     let mut cam = FakeCamera {
@@ -249,7 +255,8 @@ async fn estimates_flow_only_while_gnss_is_degraded_and_sources_switch() {
         .filter(|m| m.msg.message_id() == 102)
         .all(|m| m.at > fix_lost));
     for (got, (sent, gnss)) in heard.iter().zip(&cam.sent) {
-        assert_eq!(got, sent);
+        // Debug form: the NaN angles compare equal there.
+        assert_eq!(format!("{got:?}"), format!("{sent:?}"));
         assert_eq!(*gnss, GnssState::Degraded);
     }
     for w in heard.windows(2) {
@@ -258,10 +265,9 @@ async fn estimates_flow_only_while_gnss_is_degraded_and_sources_switch() {
     let d = &heard[0];
     assert!((d.covariance[0] - 0.16).abs() < 1e-6 && (d.covariance[6] - 0.36).abs() < 1e-6);
     assert!((d.covariance[11] - 2.25).abs() < 1e-6);
-    assert_eq!(
-        (d.pitch, d.yaw),
-        (-0.01, 1.25),
-        "attitude from the vehicle's ATTITUDE"
+    assert!(
+        d.roll.is_nan() && d.pitch.is_nan() && d.yaw.is_nan(),
+        "no attitude: a ground camera measures none"
     );
     assert_eq!(cam.latencies_us.len(), cam.sent.len());
 
@@ -281,7 +287,8 @@ async fn estimates_flow_only_while_gnss_is_degraded_and_sources_switch() {
         }
     );
 
-    // Recovery (1 s of good fixes here): back to the GNSS set, and the estimates stop.
+    // Recovery (1 s of good fixes here): back to the GNSS set, and the estimates stop once
+    // the autopilot has acknowledged it.
     ap.set_fix(apm::GpsFixType::GPS_FIX_TYPE_RTK_FIXED);
     camera_frames(&link, &clock, &session, &mut sender, &mut cam, |v, _| {
         v.gnss == GnssState::Good
@@ -291,6 +298,10 @@ async fn estimates_flow_only_while_gnss_is_degraded_and_sources_switch() {
         h.iter()
             .any(|m| matches!(&m.msg, MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_SET_EKF_SOURCE_SET && c.param1 == 1.0))
             .then_some(())
+    })
+    .await;
+    camera_frames(&link, &clock, &session, &mut sender, &mut cam, |v, _| {
+        !v.ekf_may_use_vision
     })
     .await;
     let n = cam.sent.len();
@@ -312,6 +323,7 @@ async fn random_bytes_are_counted_and_the_link_carries_on() {
         clock.clone(),
         SessionConfig::from_settings(&Settings::default(), None),
     );
+    session.set_estimate_ready(true);
     wait_view(&session, "target", |v| v.target.is_some()).await;
     ap.inject_garbage(7, 1 << 20);
     let st = wait_stats(&link, 20.0, "garbage counted", |s| {
@@ -349,6 +361,7 @@ async fn udpout_reaches_a_listening_autopilot() {
         clock.clone(),
         SessionConfig::from_settings(&Settings::default(), None),
     );
+    session.set_estimate_ready(true);
     let v = wait_view(&session, "target over udpout", |v| v.target.is_some()).await;
     assert_eq!(v.target.unwrap().system, 4);
     assert_eq!(link.stats().state, LinkState::Up);
@@ -368,6 +381,7 @@ async fn mavlink1_autopilots_are_understood() {
         clock.clone(),
         SessionConfig::from_settings(&Settings::default(), None),
     );
+    session.set_estimate_ready(true);
     let v = wait_view(&session, "target and GNSS from v1 frames", |v| {
         v.target.is_some() && v.gnss == GnssState::Good && v.attitude.is_some()
     })
@@ -385,6 +399,7 @@ async fn a_reboot_is_detected_and_the_origin_read_again() {
         clock.clone(),
         SessionConfig::from_settings(&Settings::default(), None),
     );
+    session.set_estimate_ready(true);
     let mut events = session.events();
     let before = wait_view(&session, "origin", |v| v.origin.is_some()).await;
     // Let the vehicle be up for 2 s, so that its boot time clearly goes back on reboot.
@@ -459,6 +474,7 @@ async fn signed_link_talks_to_a_signing_autopilot_and_refuses_unsigned_frames() 
         clock.clone(),
         SessionConfig::from_settings(&Settings::default(), None),
     );
+    session.set_estimate_ready(true);
     let v = wait_view(&session, "the signed autopilot as target", |v| {
         v.target.is_some()
     })
@@ -502,6 +518,7 @@ async fn a_vehicle_without_origin_gets_the_site_origin_when_gnss_is_lost() {
         clock.clone(),
         SessionConfig::from_settings(&settings, Some(site)),
     );
+    session.set_estimate_ready(true);
     let v = wait_view(&session, "the site origin adopted", |v| v.origin.is_some()).await;
     assert_eq!(v.gnss, GnssState::Degraded);
     let o = v.origin.unwrap();

@@ -38,6 +38,7 @@ pub struct Estimator {
     smoother: Smoother,
     site_origin: Option<GeoOrigin>,
     convention: NedConvention,
+    follow_autopilot: bool,
     to_ekf: Option<(GeoPoint, SiteToEkf)>,
     last_track: Option<u64>,
     image: Option<(u32, u32)>,
@@ -57,6 +58,7 @@ impl Estimator {
             smoother: Smoother::new(smoother),
             site_origin,
             convention,
+            follow_autopilot: false,
             to_ekf: None,
             last_track: None,
             image: None,
@@ -68,6 +70,32 @@ impl Estimator {
     pub fn with_image(mut self, width: u32, height: u32) -> Self {
         self.image = Some((width, height));
         self
+    }
+
+    /// Take the NED convention from the autopilot's type (see [`Self::set_autopilot`])
+    /// instead of the fixed one given to [`Self::new`] (used until the autopilot is heard).
+    pub fn following_autopilot(mut self) -> Self {
+        self.follow_autopilot = true;
+        self
+    }
+
+    /// The target autopilot's type (HEARTBEAT `autopilot`), if known: with
+    /// [`Self::following_autopilot`], positions go out in its NED convention.
+    pub fn set_autopilot(&mut self, autopilot: Option<crate::link::apm::MavAutopilot>) {
+        let Some(a) = autopilot.filter(|_| self.follow_autopilot) else {
+            return;
+        };
+        let c = super::settings::NedChoice::for_autopilot(a);
+        if c != self.convention {
+            tracing::info!("positions go out in the {c:?} NED convention");
+            self.convention = c;
+            self.to_ekf = None;
+        }
+    }
+
+    /// The NED convention positions are sent in.
+    pub fn convention(&self) -> NedConvention {
+        self.convention
     }
 
     /// The model's image size, when known.
@@ -187,6 +215,44 @@ mod tests {
         )
         .unwrap();
         (m, cam)
+    }
+
+    #[test]
+    fn the_ned_convention_follows_the_autopilot_heard() {
+        use crate::link::apm::MavAutopilot;
+        let site = GeoOrigin::new(47.0, 8.0, 500.0);
+        // An EKF origin 5.5 km away: the two autopilots' spheres differ by metres there.
+        let far = GeoPoint {
+            lat_deg: 47.05,
+            lon_deg: 8.0,
+            alt_msl_m: 500.0,
+        };
+        let (p, s) = (
+            Vector3::new(300.0, 200.0, -20.0),
+            Vector3::new(1.0, 1.0, 1.0),
+        );
+        let mut est = Estimator::new(
+            model().0,
+            Some(site),
+            SmootherSettings::default(),
+            NedConvention::ArduPilot,
+        )
+        .following_autopilot();
+        let (ardupilot, _) = est.to_ekf(&p, &s, Some(far)).unwrap();
+        est.set_autopilot(Some(MavAutopilot::MAV_AUTOPILOT_PX4));
+        assert_eq!(est.convention(), NedConvention::Px4);
+        let (px4, _) = est.to_ekf(&p, &s, Some(far)).unwrap();
+        assert!((ardupilot - px4).norm() > 0.5, "{ardupilot} {px4}");
+        // Counter-check: a fixed convention stays whatever the autopilot.
+        let mut fixed = Estimator::new(
+            model().0,
+            Some(site),
+            SmootherSettings::default(),
+            NedConvention::ArduPilot,
+        );
+        fixed.set_autopilot(Some(MavAutopilot::MAV_AUTOPILOT_PX4));
+        assert_eq!(fixed.convention(), NedConvention::ArduPilot);
+        assert_eq!(fixed.to_ekf(&p, &s, Some(far)).unwrap().0, ardupilot);
     }
 
     #[test]
