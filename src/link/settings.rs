@@ -259,7 +259,7 @@ impl Default for SenderSettings {
             max_track_age_ms: 200.0,
             min_sigma_m: 0.1,
             attitude_variance_rad2: 10.0,
-            switch_source_set: false,
+            switch_source_set: true,
             gnss_source_set: 1,
             vision_source_set: 2,
             command_timeout_s: 1.0,
