@@ -13,6 +13,7 @@ use groundcam::app::sim::{simulate, LandingClock};
 use groundcam::config::Settings;
 use groundcam::sim::video::write_source_mjpg;
 use groundcam::sitl::autopilot::SimAutopilot;
+use groundcam::sitl::ekf3_model::ResetCause;
 use groundcam::sitl::gnss::GnssOutage;
 use groundcam::sitl::scenario::Scenario;
 use groundcam::sitl::vehicle::{run_offline, write_tlog};
@@ -235,4 +236,31 @@ fn started_with_gnss_lost_beside_swaying_foliage_nothing_off_the_drone_is_sent()
     let r = fly_fast("short-foliage-restart", &loose);
     let t = r.tracking.unwrap();
     assert!(t.sent_off_drone > 0, "{t:?}");
+}
+
+/// What EKF3 does with the estimates, not only what it receives: with birds crossing beside
+/// the drone, the simulated vehicle's EKF3 model is switched to the camera once, fuses it
+/// without a gate rejection, resets its position only at that switch (never on a
+/// re-acquisition), takes no yaw from the messages, and neither times out nor fails over.
+#[test]
+fn the_vehicles_ekf_follows_the_camera_through_birds_without_resets_or_timeouts() {
+    let r = fly_fast("short-birds", &Settings::default());
+    let v = &r.vehicle_estimate;
+    eprintln!("short-birds vehicle: {v:?}");
+    assert!(v.extnav_fused > 50, "{v:?}");
+    assert_eq!(v.gate_rejections, 0, "{v:?}");
+    let causes: Vec<ResetCause> = v.resets.iter().map(|x| x.cause).collect();
+    assert_eq!(causes, vec![ResetCause::SourceToExtNav], "{v:?}");
+    assert_eq!((v.pos_timeouts, v.failsafes), (0, 0), "{v:?}");
+    assert_eq!((v.yaw_stored, v.internal_errors), (0, 0), "{v:?}");
+    assert!(v.horizontal_p95_m < 3.0, "{v:?}");
+    // Counter-check: without the source switch EKF3 never takes a single estimate.
+    let mut no_switch = Settings::default();
+    no_switch.sender.switch_source_set = false;
+    let r = fly_fast("short-birds", &no_switch);
+    assert_eq!(
+        r.vehicle_estimate.extnav_fused, 0,
+        "{:?}",
+        r.vehicle_estimate
+    );
 }

@@ -602,7 +602,10 @@ mod tests {
 
     #[test]
     fn disabled_switcher_never_sends() {
-        let mut s = SourceSwitcher::from_settings(&SenderSettings::default());
+        let mut s = SourceSwitcher::from_settings(&SenderSettings {
+            switch_source_set: false,
+            ..Default::default()
+        });
         s.on_gnss(&tr(GnssState::Good, GnssState::Degraded));
         assert_eq!(s.poll(0, Some(&target()), true), (None, None));
         assert!(!s.ekf_may_use_vision());
