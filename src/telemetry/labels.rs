@@ -340,9 +340,9 @@ impl LabelExtractor {
         let gps_ok = self
             .latest_gps
             .iter()
-            .any(|&(sys, tg, ok)| sys == system && ok && t - tg <= timeout);
+            .any(|&(sys, tg, ok)| sys == system && ok && t.saturating_sub(tg) <= timeout);
         let vision_free = self.settings.source == LabelSource::GpsRawInt
-            || t - self.last_vision_t > self.settings.vision_margin_ms as i64 * 1000;
+            || t.saturating_sub(self.last_vision_t) > self.settings.vision_margin_ms as i64 * 1000;
         if gps_ok && vision_free {
             self.provisional += 1;
         }
