@@ -129,12 +129,16 @@ def autopilot():
                 att_boot_ms.append(msg.time_boot_ms)
         elif t == "EKF_STATUS_REPORT":
             check(msg.flags & A.EKF_ATTITUDE, "EKF attitude flag")
-            (glitch_in if msg.flags & 32768 else glitch_out).append(1)
+            # EKF3 raises the GPS-glitch flag only while GPS is the active horizontal source
+            # (AP_NavEKF3_Control.cpp): after the accepted switch to source set 2 it is clear.
+            switched = acks.get(A.MAV_CMD_SET_EKF_SOURCE_SET) == A.MAV_RESULT_ACCEPTED
+            if switched:
+                (glitch_in if msg.flags & 32768 else glitch_out).append(1)
         elif t == "SYSTEM_TIME":
             check(msg.time_unix_usec > 1_700_000_000_000_000, f"unix {msg.time_unix_usec}")
             check(msg.time_boot_ms >= 0, "boot ms")
         done = (origin is not None and fixes_out_after and len(att_boot_ms) >= 30
-                and len(acks) >= 3 and "SYSTEM_TIME" in seen and glitch_in)
+                and len(acks) >= 3 and "SYSTEM_TIME" in seen and len(glitch_out) >= 3)
         if done:
             break
     for name in ("HEARTBEAT", "GPS_RAW_INT", "GLOBAL_POSITION_INT", "ATTITUDE",
@@ -145,7 +149,7 @@ def autopilot():
         check(acks.get(cmd) == A.MAV_RESULT_ACCEPTED, f"ACK for {cmd}: {acks.get(cmd)}")
     check(len(fixes_in) >= 3, f"{len(fixes_in)} no-fix reports in the outage")
     check(fixes_out_after, "no RTK fix after the outage")
-    check(glitch_in and glitch_out, "EKF glitch flag both set and clear")
+    check(not glitch_in and glitch_out, f"EKF glitch flag set {len(glitch_in)} times on source set 2")
     steps = [b - c for c, b in zip(att_boot_ms, att_boot_ms[1:])]
     # After the first interval at the old rate, ATTITUDE comes every 20 ms of vehicle time.
     check(len(steps) >= 20 and all(s == 20 for s in steps[2:]), f"ATTITUDE steps {steps[:40]}")
