@@ -434,26 +434,11 @@ mod tests {
     use super::*;
     use crate::geo::GeoOrigin;
     use crate::link::vehicle::{Stamped, VehiclePosition};
-    use crate::regress::{fit, RegressorKind, TrainData};
     use crate::smooth::SmootherSettings;
-    use crate::synth::{synthesise, Noise, SynthSpec};
 
     fn core() -> BridgeCore {
         let s = Settings::default();
-        let (t, _) = synthesise(&SynthSpec::paper(1500, 2, Noise::Pixel));
-        let m = fit(
-            RegressorKind::Best,
-            &s.regression,
-            &s.training,
-            false,
-            TrainData {
-                obs: &t.observations(),
-                labels: &t.labels(),
-                times: &t.times(),
-                image: Some((1440, 1080)),
-            },
-        )
-        .unwrap();
+        let (m, _) = crate::bridge::estimator::tests::model();
         let est = Estimator::new(
             m,
             Some(GeoOrigin::new(47.0, 8.0, 500.0)),

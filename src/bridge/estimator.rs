@@ -192,13 +192,14 @@ impl Estimator {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::config::Settings;
     use crate::regress::{fit, RegressorKind, TrainData};
     use crate::synth::{synthesise, Noise, SynthSpec};
 
-    fn model() -> (Model, crate::camera::PinholeCamera) {
+    /// A `best` model fitted on the paper's synthetic protocol (1440×1080), and its camera.
+    pub(crate) fn model() -> (Model, crate::camera::PinholeCamera) {
         let s = Settings::default();
         let (t, cam) = synthesise(&SynthSpec::paper(1500, 2, Noise::Pixel));
         let m = fit(
