@@ -98,12 +98,26 @@ pub struct BridgeCore {
     /// Capture time of the last frame whose estimate passed the gate and the sender's own
     /// checks (sent, or held only because GNSS is good or by the rate cap), µs.
     last_plausible_us: Option<i64>,
+    /// The track of the current unbroken run of plausible estimates and the capture time of
+    /// its first, µs.
+    plausible_run: Option<(u64, i64)>,
     /// Capture time of the last frame whose estimate was sent, µs.
     last_sent_us: Option<i64>,
     lost_announced: bool,
     events: Vec<OperatorEvent>,
     messages: Vec<MavMessage>,
 }
+
+/// A track's estimates must have been plausible this long, without a break, before the
+/// session asks the EKF to switch to the camera, µs.
+///
+/// EKF3 moves its position to the first ExtNav sample after a switch to an ExtNav source set,
+/// with no innovation gate (AP_NavEKF3_PosVelFusion.cpp: `posxy_source_reset` →
+/// `ResetPositionNE`). A new track's first estimates come from a smoother that has just
+/// restarted on one frame, whose range error at 60–110 m is several metres; by ten frames at
+/// 25 fps the smoother has averaged them. Waiting costs little against EKF3's 7 s position
+/// timeout, and estimates already flowing (the landing case) are older than this anyway.
+const PROVEN_BEFORE_SWITCH_US: i64 = 400_000;
 
 /// Estimates this far apart are two spells of sending (the second is announced), µs.
 const SENDING_GAP_US: i64 = 2_000_000;
@@ -129,6 +143,7 @@ impl BridgeCore {
             decision: FrameDecision::NoTrack,
             origin_checked: None,
             last_plausible_us: None,
+            plausible_run: None,
             last_sent_us: None,
             lost_announced: false,
             events: Vec::new(),
@@ -181,14 +196,34 @@ impl BridgeCore {
         far
     }
 
-    /// Whether a plausible estimate is ready to send: one passed the integrity gate and the
+    /// Whether a proven estimate is ready to send: one passed the integrity gate and the
     /// sender's checks (all but "GNSS is good") within the last [`TRACK_LOST_AFTER_US`] of
-    /// frames. The session switches the EKF to its vision source set only then.
+    /// frames, at the end of a run of such estimates of one track at least
+    /// [`PROVEN_BEFORE_SWITCH_US`] long. The session switches the EKF to its vision source
+    /// set only then, since EKF3 jumps to the first sample it gets after the switch.
     pub fn estimate_ready(&self) -> bool {
-        match (self.last_plausible_us, self.last_frame_us) {
-            (Some(p), Some(f)) => f - p <= TRACK_LOST_AFTER_US,
+        match (
+            self.last_plausible_us,
+            self.last_frame_us,
+            self.plausible_run,
+        ) {
+            (Some(p), Some(f), Some((_, since))) => {
+                f - p <= TRACK_LOST_AFTER_US && p.saturating_sub(since) >= PROVEN_BEFORE_SWITCH_US
+            }
             _ => false,
         }
+    }
+
+    /// Note that the estimate of `track` captured at `t_us` is plausible.
+    fn note_plausible(&mut self, track: u64, t_us: i64) {
+        let continues = matches!(self.plausible_run, Some((tr, _)) if tr == track)
+            && self
+                .last_plausible_us
+                .is_some_and(|l| t_us.saturating_sub(l) <= TRACK_LOST_AFTER_US);
+        if !continues {
+            self.plausible_run = Some((track, t_us));
+        }
+        self.last_plausible_us = Some(t_us);
     }
 
     /// Changes the pilot must know about since the last call (vision active, drone lost and
@@ -347,13 +382,13 @@ impl BridgeCore {
             Ok(m) => m,
             Err(r) => {
                 if matches!(r, SkipReason::GnssNotDegraded | SkipReason::RateLimited) {
-                    self.last_plausible_us = Some(o.t_us);
+                    self.note_plausible(o.track, o.t_us);
                 }
                 self.decision = FrameDecision::Held(r);
                 return None;
             }
         };
-        self.last_plausible_us = Some(o.t_us);
+        self.note_plausible(o.track, o.t_us);
         if self
             .last_sent_us
             .is_none_or(|s| o.t_us - s > SENDING_GAP_US)
@@ -534,6 +569,93 @@ mod tests {
             assert!(
                 text.len() <= 50 && text.ends_with(refusal_text(r)),
                 "{text}"
+            );
+        }
+    }
+
+    /// A vehicle whose last good fix puts it at site NED `p` (site origin 47°, 8°, 500 m),
+    /// GNSS still good, position stamped `t_us`.
+    fn view_at(p: &nalgebra::Vector3<f64>, t_us: i64) -> VehicleView {
+        let site = crate::geo::LocalNed::new(GeoOrigin::new(47.0, 8.0, 500.0));
+        let g = site.geodetic(p);
+        let fix = Stamped {
+            t_us: t_us as u64,
+            value: VehiclePosition {
+                lat_deg: g.lat_deg,
+                lon_deg: g.lon_deg,
+                alt_msl_m: g.alt_m,
+                relative_alt_m: -p.z,
+                vel_ned_mps: [0.0; 3],
+            },
+        };
+        VehicleView {
+            origin: Some(GeoPoint {
+                lat_deg: 47.0,
+                lon_deg: 8.0,
+                alt_msl_m: 500.0,
+            }),
+            gnss: crate::link::GnssState::Good,
+            position: Some(fix),
+            last_good_position: Some(fix),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn the_ekf_is_switched_only_once_a_track_has_proved_itself() {
+        use crate::synth::{synthesise, Noise, SynthSpec};
+        let mut c = core();
+        let (t, _) = synthesise(&SynthSpec::paper(40, 11, Noise::None));
+        let (o, p) = (t.observations()[0], t.labels()[0]);
+        let still = |t_us: i64, track: u64| TrackObservation {
+            t_us,
+            frame: (t_us / 40_000) as u64,
+            u: o.u,
+            v: o.v,
+            area: o.area,
+            w: o.w.unwrap_or(20.0) as i32,
+            h: o.h.unwrap_or(15.0) as i32,
+            track,
+        };
+        // When each track's estimates first counted as plausible and when the switch was
+        // first allowed, µs.
+        let mut first_plausible: [Option<i64>; 2] = [None; 2];
+        let mut first_ready: [Option<i64>; 2] = [None; 2];
+        for k in 0..60 {
+            let t_us = k * 40_000;
+            let track = if k < 30 { 1 } else { 2 };
+            let i = (track - 1) as usize;
+            c.on_frame(
+                t_us as u64,
+                t_us,
+                Some(&still(t_us, track)),
+                &view_at(&p, t_us),
+            );
+            let plausible = matches!(
+                c.last_decision(),
+                FrameDecision::Sent | FrameDecision::Held(SkipReason::GnssNotDegraded)
+            );
+            if plausible && first_plausible[i].is_none() {
+                first_plausible[i] = Some(t_us);
+            }
+            if c.estimate_ready() && first_ready[i].is_none() && first_plausible[i].is_some() {
+                first_ready[i] = Some(t_us);
+            }
+        }
+        for i in 0..2 {
+            let (Some(a), Some(b)) = (first_plausible[i], first_ready[i]) else {
+                panic!(
+                    "track {}: plausible {first_plausible:?}, ready {first_ready:?}",
+                    i + 1
+                );
+            };
+            // 0.4 s of proof, to the frame. Counter-check: the old rule (any plausible
+            // estimate within 0.5 s) allowed the switch at the first plausible estimate, and
+            // for the second track at once, the first track's estimates being still fresh.
+            assert!(
+                (400_000..440_000).contains(&(b - a)),
+                "track {}: first plausible at {a} µs, switch allowed at {b} µs",
+                i + 1
             );
         }
     }
