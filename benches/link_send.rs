@@ -8,7 +8,7 @@
 //!    `MavLink` + `Session` on UDP loopback while a fake autopilot streams telemetry, against a
 //!    bare tokio `send_to` of the same bytes measured in the same run.
 
-#[path = "../tests/common/fake_autopilot.rs"]
+#[path = "../tests/it/common/fake_autopilot.rs"]
 #[allow(dead_code)]
 mod fake_autopilot;
 

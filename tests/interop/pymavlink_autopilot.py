@@ -1,4 +1,4 @@
-"""pymavlink plays ArduPilot against groundcam over UDP (interop test, see tests/link_pymavlink.rs).
+"""pymavlink plays ArduPilot against groundcam over UDP (interop test, see tests/it/link_pymavlink.rs).
 
 It connects with `udpout:127.0.0.1:PORT` to groundcam's `udpin`, sends HEARTBEAT,
 GPS_RAW_INT (RTK fixed, then no fix) and ATTITUDE, answers COMMAND_LONG with COMMAND_ACK and

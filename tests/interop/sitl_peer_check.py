@@ -1,5 +1,5 @@
 """pymavlink, as an independent MAVLink implementation, checks groundcam's SITL peer
-(tests/sitl_pymavlink.rs).
+(tests/it/sitl_pymavlink.rs).
 
 Both modes bind `udpin:127.0.0.1:0` and print `PORT <n>` first, so the Rust side can point the
 peer (`udpout:`) at it; then one JSON object on the last line. Exit 0 when every check passed.

@@ -2,13 +2,11 @@
 //! camera, a fake autopilot over UDP loopback. Crash safety is checked with SIGKILL, a clean
 //! stop with SIGINT, and a full disk with /dev/full.
 
-mod common;
-
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::fake_autopilot::{ApTransport, FakeAutopilot, FakeAutopilotConfig};
+use crate::common::fake_autopilot::{ApTransport, FakeAutopilot, FakeAutopilotConfig};
 use groundcam::features::read_features;
 use groundcam::session::SessionInfo;
 use groundcam::sim::{TestFlight, TestFlightSpec};

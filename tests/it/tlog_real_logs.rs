@@ -1,8 +1,7 @@
 //! Optional: the third-party real tlogs in `../shared/data/tlogs` (see its README). Users'
 //! clones do not have them: each test then says so and passes.
 
-#[path = "common/mavpeer.rs"]
-mod mavpeer;
+use crate::common::mavpeer;
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;

@@ -166,7 +166,7 @@ fn mutated_features_files_train_or_are_refused() {
 }
 
 #[test]
-#[ignore = "long run: cargo test --release --test reliability -- --ignored"]
+#[ignore = "long run: cargo test --release --test it -- --ignored reliability::props"]
 fn mutated_features_files_train_or_are_refused_long() {
     run_cases(LONG_CASES, "features CSV", csv_case);
 }
@@ -308,7 +308,7 @@ fn mutated_tlogs_read_label_and_replay_or_are_refused() {
 }
 
 #[test]
-#[ignore = "long run: cargo test --release --test reliability -- --ignored"]
+#[ignore = "long run: cargo test --release --test it -- --ignored reliability::props"]
 fn mutated_tlogs_read_label_and_replay_or_are_refused_long() {
     run_cases(LONG_CASES, "tlog bytes", tlog_case);
 }

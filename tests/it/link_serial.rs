@@ -1,14 +1,12 @@
 //! The serial path: a pty pair made in-process, and a socat pty pair that disappears and
 //! comes back (a USB serial adapter unplugged and plugged in again).
 
-mod common;
-
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-use common::fake_autopilot::*;
-use common::{wait_state, wait_stats, within};
+use crate::common::fake_autopilot::*;
+use crate::common::{wait_state, wait_stats, within};
 use groundcam::clock::SystemClock;
 use groundcam::config::Settings;
 use groundcam::link::{

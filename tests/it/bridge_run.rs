@@ -2,12 +2,11 @@
 //! vision front end, a model trained on the same scene, the real MAVLink link over UDP
 //! loopback, and a fake autopilot that loses its GNSS fix mid-flight.
 
-mod common;
-
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use common::fake_autopilot::{ApTransport, FakeAutopilot, FakeAutopilotConfig, VehicleFix};
+use crate::common;
+use crate::common::fake_autopilot::{ApTransport, FakeAutopilot, FakeAutopilotConfig, VehicleFix};
 use groundcam::app::run::source_factory;
 use groundcam::bridge::{run_bridge, BridgeOptions, Estimator};
 use groundcam::clock::{SharedClock, SystemClock};

@@ -1,12 +1,10 @@
 //! The MAVLink link over real TCP loopback sockets: reconnection, both directions, and
 //! exact accounting of 1 MB of random bytes.
 
-mod common;
-
 use std::time::{Duration, Instant};
 
-use common::fake_autopilot::*;
-use common::{wait_state, wait_stats, within};
+use crate::common::fake_autopilot::*;
+use crate::common::{wait_state, wait_stats, within};
 use groundcam::clock::SystemClock;
 use groundcam::link::heartbeat::companion_heartbeat;
 use groundcam::link::{AutopilotLink, LinkError, LinkOptions, LinkState, LinkUrl, MavLink};

@@ -4,8 +4,8 @@
 //! (exit status 2) — never panic, never hang (each case runs under a watchdog far above its
 //! normal milliseconds).
 //!
-//! CI runs [`CI_CASES`] cases per input kind; the long run (`cargo test --release --test
-//! reliability -- --ignored`) runs [`LONG_CASES`]. Cases are drawn from a fixed seed, so a
+//! CI runs [`CI_CASES`] cases per input kind; the long run (`cargo test --release --test it
+//! -- --ignored reliability::props`) runs [`LONG_CASES`]. Cases are drawn from a fixed seed, so a
 //! failure names the case seed and reproduces.
 
 use std::path::Path;
@@ -289,7 +289,7 @@ fn mutated_model_files_load_or_are_refused() {
 }
 
 #[test]
-#[ignore = "long run: cargo test --release --test reliability -- --ignored"]
+#[ignore = "long run: cargo test --release --test it -- --ignored reliability::props"]
 fn mutated_model_files_load_or_are_refused_long() {
     run_cases(LONG_CASES, "model JSON", model_case);
 }

@@ -47,7 +47,12 @@ fn records_written_before_sigkill_are_on_disk() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("killed.tlog");
     let mut child = Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "child_writer", "--ignored", "--nocapture"])
+        .args([
+            "--exact",
+            "tlog_crash::child_writer",
+            "--ignored",
+            "--nocapture",
+        ])
         .env(CHILD_ENV, &path)
         .stdout(Stdio::piped())
         .stderr(Stdio::null())

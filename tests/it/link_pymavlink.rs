@@ -1,12 +1,10 @@
 //! Interop: pymavlink (an independent MAVLink implementation, from PyPI) plays the autopilot
 //! over UDP loopback and checks every message groundcam sends (tests/interop/*.py).
 
-mod common;
-
 use std::process::Stdio;
 use std::time::Duration;
 
-use common::{wait_state, within};
+use crate::common::{wait_state, within};
 use groundcam::clock::SystemClock;
 use groundcam::config::Settings;
 use groundcam::link::param_check::Finding;

@@ -2,11 +2,9 @@
 //! peer over UDP loopback: it checks the simulated autopilot's messages and commands, and that
 //! a replayed tlog keeps its recorded timing (tests/interop/sitl_peer_check.py).
 
-mod common;
-
 use std::process::Stdio;
 
-use common::within;
+use crate::common::within;
 use groundcam::clock::SystemClock;
 use groundcam::link::apm::{self, MavMessage};
 use groundcam::link::LinkUrl;

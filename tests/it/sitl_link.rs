@@ -1,12 +1,10 @@
 //! The simulated autopilot and the tlog replay on real loopback sockets, against the bridge's
 //! own link code (src/link MavLink + Session + VisionSender), unchanged.
 
-mod common;
-
 use std::net::SocketAddr;
 use std::time::Duration;
 
-use common::{wait_state, wait_stats, within};
+use crate::common::{wait_state, wait_stats, within};
 use groundcam::clock::{SharedClock, SystemClock};
 use groundcam::config::Settings;
 use groundcam::link::apm::MavMessage;

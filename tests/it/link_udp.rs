@@ -1,13 +1,11 @@
 //! The MAVLink link over real UDP loopback sockets against the fake autopilot.
 
-mod common;
-
 use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use common::fake_autopilot::*;
-use common::{wait_state, wait_stats, within};
+use crate::common::fake_autopilot::*;
+use crate::common::{wait_state, wait_stats, within};
 use groundcam::clock::{SharedClock, SystemClock};
 use groundcam::config::Settings;
 use groundcam::link::apm::{self, MavCmd, MavMessage};

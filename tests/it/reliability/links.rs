@@ -15,8 +15,8 @@ use mavlink::MavHeader;
 use rand::{Rng, SeedableRng};
 use tokio::io::AsyncWriteExt;
 
-use super::common::fake_autopilot::*;
-use super::common::{wait_state, wait_stats, within};
+use crate::common::fake_autopilot::*;
+use crate::common::{wait_state, wait_stats, within};
 
 const VPE: u32 = 102;
 

@@ -1,8 +1,10 @@
-//! Shared helpers of the integration tests: the fake autopilot and condition waits.
+//! Shared helpers of the integration tests: the fake autopilot, the pymavlink peer and
+//! condition waits.
 //! Every wait has a timeout and checks a condition; none sleeps for synchronisation.
 #![allow(dead_code)]
 
 pub mod fake_autopilot;
+pub mod mavpeer;
 
 use std::future::Future;
 use std::time::Duration;

@@ -2,8 +2,7 @@
 //! does) and groundcam reads exactly; groundcam writes and pymavlink's tlog reader
 //! (`mavutil.mavlink_connection`) reads the same content back.
 
-#[path = "common/mavpeer.rs"]
-mod mavpeer;
+use crate::common::mavpeer;
 
 use groundcam::telemetry::tlog::{read_file, TlogSlice};
 use groundcam::telemetry::{FlushPolicy, MavMessage, TlogWriter};
