@@ -6,7 +6,7 @@
 //! to the ground, from 30 s of collection); the default scenario's figures are printed by
 //! `groundcam sim` and quoted in the README.
 
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 
 use groundcam::app::replay::{replay, ReplayJob, VideoStart};
 use groundcam::app::sim::{simulate, LandingClock};
@@ -129,11 +129,24 @@ fn sim_short_then_replay_of_a_generated_log() {
             GnssOutage::parse_window(&format!("{}:{}", outage.start_s, end_s + 5.0)).unwrap(),
         ],
         speed: 1.0,
-        record: Some(dir.path().join("replay.tlog")),
+        record: Some(dir.path().join("replay-a.tlog")),
         system: None,
     };
-    let a = replay(&job, &settings).unwrap();
-    let b = replay(&job, &settings).unwrap();
+    // The two replays run side by side: each is paced by the log (the whole 37 s flight at
+    // speed 1) and idles most of the time; each has its own sockets and its own recording.
+    let job_b = ReplayJob {
+        tlog: job.tlog.clone(),
+        video: job.video.clone(),
+        model: job.model.clone(),
+        outages: job.outages.clone(),
+        record: Some(dir.path().join("replay-b.tlog")),
+        ..job
+    };
+    let (a, b) = std::thread::scope(|s| {
+        let a = s.spawn(|| replay(&job, &settings).unwrap());
+        let b = s.spawn(|| replay(&job_b, &settings).unwrap());
+        (a.join().unwrap(), b.join().unwrap())
+    });
     for r in [&a, &b] {
         let s = &r.score;
         eprintln!(
@@ -176,7 +189,8 @@ fn sim_short_then_replay_of_a_generated_log() {
         ma.horizontal_p95,
         mb.horizontal_p95
     );
-    assert!(records(&dir.path().join("replay.tlog")) > 100);
+    assert!(records(&dir.path().join("replay-a.tlog")) > 100);
+    assert!(records(&dir.path().join("replay-b.tlog")) > 100);
 }
 
 /// A scenario flown on simulated time with `settings`; the tracking score and the report.
@@ -193,9 +207,16 @@ fn fly_fast(name: &str, settings: &Settings) -> groundcam::app::sim::SimReport {
     .unwrap()
 }
 
+/// `short-birds` with the default settings, flown once for the two tests that score it
+/// (simulated time is exactly reproducible: a second flight would be the same flight).
+fn short_birds() -> &'static groundcam::app::sim::SimReport {
+    static R: OnceLock<groundcam::app::sim::SimReport> = OnceLock::new();
+    R.get_or_init(|| fly_fast("short-birds", &Settings::default()))
+}
+
 #[test]
 fn birds_crossing_next_to_the_drone_never_reach_the_autopilot() {
-    let r = fly_fast("short-birds", &Settings::default());
+    let r = short_birds();
     let t = r.tracking.expect("simulated time keeps the frame log");
     eprintln!(
         "short-birds: {:?}, integrity {:?}, coverage {:.3}",
@@ -244,7 +265,7 @@ fn started_with_gnss_lost_beside_swaying_foliage_nothing_off_the_drone_is_sent()
 /// re-acquisition), takes no yaw from the messages, and neither times out nor fails over.
 #[test]
 fn the_vehicles_ekf_follows_the_camera_through_birds_without_resets_or_timeouts() {
-    let r = fly_fast("short-birds", &Settings::default());
+    let r = short_birds();
     let v = &r.vehicle_estimate;
     eprintln!("short-birds vehicle: {v:?}");
     assert!(v.extnav_fused > 50, "{v:?}");
