@@ -376,8 +376,8 @@ pub fn fit(
 }
 
 /// Rows whose pixel agrees with the camera the rows calibrate; `None` if no camera can be
-/// fitted. A consensus search first (DLT on 40 seeded random draws of 12 rows, the camera
-/// most rows agree with within 25 px wins), so that a stretch of frames on the wrong object
+/// fitted. A consensus search first (DLT on 400 seeded random draws of 12 rows not stuck on a
+/// still pixel while their labels fly, the camera most rows agree with within 25 px wins), so that a stretch of frames on the wrong object
 /// cannot bend the starting camera; then two rounds of dropping reprojection errors beyond
 /// max(10 robust σ, 20 px) of the camera refitted on the agreeing rows.
 pub fn geometric_inliers(data: TrainData) -> Option<Vec<usize>> {
@@ -396,12 +396,34 @@ pub fn geometric_inliers(data: TrainData) -> Option<Vec<usize>> {
     };
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x0001_e70f_5eed);
     let all: Vec<usize> = (0..n).collect();
+    // Draws come from rows that are not stuck: a camera that does not move sees a flying
+    // drone move, so a row whose pixel stays put while its label flies metres is on
+    // something else (a swaying crown at the tree line, a ghost), and when such rows are
+    // most of the flight, random draws of 12 are almost never all on the drone.
+    let moving = not_stuck(data.times, &uv_all, data.labels);
+    let pool = if moving.len() >= 3 * CONSENSUS_DRAW {
+        moving
+    } else {
+        all.clone()
+    };
+    // The image's size, or when it is not known the extent the pixels reach.
+    let lens_scale_px = if w > 0 && h > 0 {
+        f64::from(w.max(h))
+    } else {
+        uv_all.iter().map(|p| p.x.max(p.y)).fold(1.0, f64::max)
+    };
     let mut idx: Vec<usize> = Vec::new();
-    for _ in 0..40 {
-        let draw: Vec<usize> = all.choose_multiple(&mut rng, 12.min(n)).copied().collect();
+    for _ in 0..CONSENSUS_DRAWS {
+        let draw: Vec<usize> = pool
+            .choose_multiple(&mut rng, CONSENSUS_DRAW.min(n))
+            .copied()
+            .collect();
         let uv: Vec<Vector2<f64>> = draw.iter().map(|&i| uv_all[i]).collect();
         let xyz: Vec<Vector3<f64>> = draw.iter().map(|&i| data.labels[i]).collect();
         if let Ok(fit) = geometric::calibrate_with(&uv, &xyz, w, h, 0) {
+            if !lens_plausible(&fit.camera, lens_scale_px) {
+                continue;
+            }
             let agree = agreeing(&fit.camera, 25.0);
             if agree.len() > idx.len() {
                 idx = agree;
@@ -422,6 +444,69 @@ pub fn geometric_inliers(data: TrainData) -> Option<Vec<usize>> {
         idx = next;
     }
     Some(idx)
+}
+
+/// Focal lengths a consensus camera may have, as multiples of the image's larger side: a
+/// horizontal field of view between about 10° (6×) and 136° (0.2×) — any real lens. A DLT on
+/// twelve rows can return a camera with a focal length of a few pixels that squeezes every
+/// label into one small patch of the image; it then "agrees" with every row of a blob that
+/// never moved (a crown at the tree line held for most of a collection) and wins the
+/// consensus against the drone.
+const LENS_FOCAL_MIN: f64 = 0.2;
+const LENS_FOCAL_MAX: f64 = 6.0;
+/// Largest fx/fy of a consensus camera (video pixels are square; 2 allows anamorphic video).
+const LENS_ASPECT_MAX: f64 = 2.0;
+
+/// Whether `cam` could be a real lens on an image whose larger side is `scale_px` pixels.
+fn lens_plausible(cam: &crate::camera::PinholeCamera, scale_px: f64) -> bool {
+    let (fx, fy) = (cam.k[(0, 0)].abs(), cam.k[(1, 1)].abs());
+    let in_range = |f: f64| (LENS_FOCAL_MIN * scale_px..=LENS_FOCAL_MAX * scale_px).contains(&f);
+    in_range(fx) && in_range(fy) && fx.max(fy) <= LENS_ASPECT_MAX * fx.min(fy)
+}
+
+/// Rows per consensus draw of [`geometric_inliers`] (the DLT needs 6; 12 steady it), and
+/// draws: with three in four drawable rows on the drone, 400 draws of 12 miss an all-drone
+/// draw with probability (1 − 0.75¹²)⁴⁰⁰ ≈ 3e-6.
+const CONSENSUS_DRAW: usize = 12;
+const CONSENSUS_DRAWS: usize = 400;
+
+/// A row is stuck when, about this long before or after it, its label has moved at least
+/// [`STUCK_LABEL_M`] while its pixel moved less than [`STUCK_PIXEL_PX`]: s, m, px. A drone
+/// 150 m away flying 6 m across the view of an 800 px focal length moves 32 px; a crown at
+/// the tree line or a ghost that the tracker kept wanders by a few pixels as its
+/// segmentation changes. Only flight straight along the viewing ray keeps the pixel, and
+/// those rows are only left out of the draws, not of the fit.
+const STUCK_AFTER_S: f64 = 2.0;
+const STUCK_LABEL_M: f64 = 6.0;
+const STUCK_PIXEL_PX: f64 = 8.0;
+
+/// Rows that are not stuck (see [`STUCK_AFTER_S`]); a row with no partner about that long
+/// before or after it counts as not stuck. Partners are searched by time, in any row order.
+fn not_stuck(times: &[f64], uv: &[Vector2<f64>], labels: &[Vector3<f64>]) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..times.len()).collect();
+    order.sort_by(|&a, &b| times[a].total_cmp(&times[b]));
+    let sorted_t: Vec<f64> = order.iter().map(|&i| times[i]).collect();
+    let partner = |i: usize, dt: f64| -> Option<usize> {
+        let want = times[i] + dt;
+        let k = sorted_t.partition_point(|&t| t < want);
+        // The nearest row in time to `want` of the two around it.
+        let j = [k.checked_sub(1), Some(k)]
+            .into_iter()
+            .flatten()
+            .filter_map(|k| order.get(k).copied())
+            .min_by(|&a, &b| (times[a] - want).abs().total_cmp(&(times[b] - want).abs()))?;
+        ((times[j] - want).abs() <= 0.5 * STUCK_AFTER_S).then_some(j)
+    };
+    (0..times.len())
+        .filter(|&i| {
+            ![STUCK_AFTER_S, -STUCK_AFTER_S].iter().any(|&dt| {
+                partner(i, dt).is_some_and(|j| {
+                    (labels[j] - labels[i]).norm() >= STUCK_LABEL_M
+                        && (uv[j] - uv[i]).norm() < STUCK_PIXEL_PX
+                })
+            })
+        })
+        .collect()
 }
 
 /// Folds of the cross-fitted σ calibration of `best`.

@@ -371,3 +371,74 @@ fn model_files_round_trip_and_refuse_other_versions() {
         .to_string();
     assert!(e.starts_with("x.json: not a JSON model file"), "{e}");
 }
+
+#[test]
+fn a_collection_mostly_on_a_swaying_crown_still_finds_the_drone_rows() {
+    // 400 frames on the drone, then 800 on a crown at the tree line that the tracker kept
+    // while the drone flew on (its labels are the drone's, its pixel barely moves).
+    let (drone, _) = synthesise(&SynthSpec::paper(1200, 21, Noise::Pixel));
+    let (mut obs, labels) = (drone.observations(), drone.labels());
+    for (k, o) in obs.iter_mut().enumerate().skip(400) {
+        // Sway and a segmentation that wanders over the crown: a few pixels.
+        let sway = (k as f64 * 0.15).sin();
+        let wander = (k as f64 * 0.011).sin();
+        o.u = 270.0 + 0.6 * sway + 3.0 * wander;
+        o.v = 698.0 + 0.3 * sway - 1.5 * wander;
+        o.area = 450.0;
+    }
+    let times: Vec<f64> = (0..obs.len()).map(|k| k as f64 * 0.04).collect();
+    let idx = geometric_inliers(TrainData {
+        obs: &obs,
+        labels: &labels,
+        times: &times,
+        image: Some((1440, 1080)),
+    })
+    .expect("a camera fits the drone rows");
+    let on_drone = idx.iter().filter(|&&i| i < 400).count();
+    let on_crown = idx.len() - on_drone;
+    // Counter-check: drawing from every row (a third of them on the drone), no draw of 12
+    // was all on the drone, and the search kept the crown's rows.
+    assert!(
+        on_drone >= 390 && on_crown <= 8,
+        "kept {on_drone} drone rows and {on_crown} crown rows"
+    );
+}
+
+#[test]
+fn a_camera_fitted_to_a_blob_that_never_moved_is_no_lens() {
+    // The labels of a flight and a pixel that stays within a few pixels of one spot (a
+    // crown at the tree line the tracker held): the DLT "explains" them with a camera of a
+    // focal length under a pixel that squeezes every label into that spot, and such a camera
+    // agreed with more rows of a simulated collection than the true one did. The true
+    // camera, fitted to the drone's rows, is a lens.
+    let (drone, truth) = synthesise(&SynthSpec::paper(1200, 21, Noise::Pixel));
+    let (obs, labels) = (drone.observations(), drone.labels());
+    let pick: Vec<usize> = (0..1200).step_by(100).collect();
+    let xyz: Vec<Vector3<f64>> = pick.iter().map(|&i| labels[i]).collect();
+    let on_drone: Vec<Vector2<f64>> = pick
+        .iter()
+        .map(|&i| Vector2::new(obs[i].u, obs[i].v))
+        .collect();
+    let on_crown: Vec<Vector2<f64>> = pick
+        .iter()
+        .map(|&i| {
+            let sway = (i as f64 * 0.15).sin();
+            Vector2::new(270.0 + 3.0 * sway, 698.0 - 1.5 * sway)
+        })
+        .collect();
+    let scale = f64::from(truth.width.max(truth.height));
+    let drone_cam = geometric::calibrate_with(&on_drone, &xyz, truth.width, truth.height, 0)
+        .expect("the drone's rows calibrate");
+    assert!(
+        lens_plausible(&drone_cam.camera, scale),
+        "{:?}",
+        drone_cam.camera.k
+    );
+    let crown_cam = geometric::calibrate_with(&on_crown, &xyz, truth.width, truth.height, 0)
+        .expect("the DLT fits the crown too: that is the trap");
+    assert!(
+        !lens_plausible(&crown_cam.camera, scale),
+        "focal {:.1} px",
+        crown_cam.camera.k[(0, 0)]
+    );
+}
