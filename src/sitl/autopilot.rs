@@ -14,7 +14,9 @@
 //! estimate inside outages and whenever its horizontal source is not GPS), ATTITUDE,
 //! EKF_STATUS_REPORT (flags and test ratios from the EKF model: the GPS-glitch flag only while
 //! GPS is the horizontal source), SYSTEM_TIME, GPS_GLOBAL_ORIGIN (once when the origin is set,
-//! and on request). Commands: see [`super::responder`].
+//! and on request), and the simulator's truth as ArduPilot SITL sends it, SIM_STATE and
+//! SIMSTATE ([`sim_state`]; off by default, like SIM_STATE in ArduPilot, until requested).
+//! Commands: see [`super::responder`].
 //!
 //! Field knowledge modelled:
 //! - The EKF origin is set from GNSS at the first good fix after boot, at the vehicle's
@@ -58,6 +60,9 @@ pub const GPS_RAW_INT: u32 = 24;
 pub const ATTITUDE: u32 = 30;
 pub const GLOBAL_POSITION_INT: u32 = 33;
 pub const EKF_STATUS_REPORT: u32 = 193;
+/// The simulator's truth ([`sim_state`]): off until requested, as in ArduPilot.
+pub const SIM_STATE: u32 = 108;
+pub const SIMSTATE: u32 = 164;
 
 #[derive(Debug, Clone)]
 struct Stream {
@@ -390,6 +395,8 @@ impl SimAutopilot {
             ATTITUDE => Some(self.attitude(t_us)),
             GLOBAL_POSITION_INT => Some(self.global_position(t_us)),
             EKF_STATUS_REPORT => Some(self.ekf_status()),
+            SIM_STATE => Some(self.sim_state(t_us)),
+            SIMSTATE => Some(self.simstate(t_us)),
             GPS_GLOBAL_ORIGIN_ID => self.origin.map(|o| {
                 MavMessage::GPS_GLOBAL_ORIGIN(apm::GPS_GLOBAL_ORIGIN_DATA {
                     latitude: (o.lat_deg * 1e7).round() as i32,
@@ -555,6 +562,9 @@ impl SimAutopilot {
 
 #[path = "autopilot_messages.rs"]
 mod messages;
+
+#[path = "autopilot_sim_state.rs"]
+pub mod sim_state;
 
 #[cfg(test)]
 #[path = "autopilot_tests.rs"]

@@ -80,6 +80,11 @@ pub struct StreamRates {
     pub ekf_status_report: f64,
     pub system_time: f64,
     pub gps_global_origin: f64,
+    /// SIM_STATE (the simulator's truth); ArduPilot streams it only when asked.
+    pub sim_state: f64,
+    /// SIMSTATE (ArduPilot: in the EXTRA1 stream set; 0 here until asked, so that a scenario
+    /// streams only what the bridge's link shows from a real vehicle).
+    pub simstate: f64,
 }
 
 impl Default for StreamRates {
@@ -92,13 +97,15 @@ impl Default for StreamRates {
             ekf_status_report: 2.0,
             system_time: 1.0,
             gps_global_origin: 0.0,
+            sim_state: 0.0,
+            simstate: 0.0,
         }
     }
 }
 
 impl StreamRates {
     /// (message id, Hz) of every stream, in a fixed order.
-    pub fn by_id(&self) -> [(u32, f64); 7] {
+    pub fn by_id(&self) -> [(u32, f64); 9] {
         [
             (0, self.heartbeat),
             (24, self.gps_raw_int),
@@ -107,6 +114,8 @@ impl StreamRates {
             (193, self.ekf_status_report),
             (2, self.system_time),
             (49, self.gps_global_origin),
+            (108, self.sim_state),
+            (164, self.simstate),
         ]
     }
 }

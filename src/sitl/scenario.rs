@@ -360,6 +360,8 @@ impl Scenario {
             ("ekf_status_report", r.ekf_status_report),
             ("system_time", r.system_time),
             ("gps_global_origin", r.gps_global_origin),
+            ("sim_state", r.sim_state),
+            ("simstate", r.simstate),
         ] {
             c.range(&format!("autopilot.rates_hz.{key}"), v, 0.0, 400.0)?;
         }
