@@ -20,6 +20,7 @@ mod reliability;
 mod sim_replay;
 mod sitl_link;
 mod sitl_pymavlink;
+mod sitl_sim_state;
 mod tlog_crash;
 mod tlog_pymavlink;
 mod tlog_real_logs;
