@@ -74,6 +74,30 @@ impl SimStateTruth {
     }
 }
 
+impl SimStateTruth {
+    /// Check that the message carried a usable state: a position inside the WGS84 ranges
+    /// ([`Geodetic::validate`]), finite velocity, force and rates, and an attitude (a zero or
+    /// non-finite quaternion normalises to NaN). The message names the first bad field.
+    pub fn validate(&self) -> Result<(), String> {
+        self.position.validate()?;
+        let finite = |name: &str, v: &Vector3<f64>| {
+            if v.iter().all(|x| x.is_finite()) {
+                Ok(())
+            } else {
+                Err(format!("{name} = {v:?} is not finite"))
+            }
+        };
+        finite("velocity", &self.velocity_ned_mps)?;
+        finite("acceleration", &self.specific_force_mps2)?;
+        finite("gyro", &self.body_rates_rps)?;
+        if self.attitude.coords.iter().all(|x| x.is_finite()) {
+            Ok(())
+        } else {
+            Err("the attitude quaternion q1..q4 is zero or not finite".into())
+        }
+    }
+}
+
 /// The attitude quaternion (body → NED) of ZYX Euler angles.
 fn attitude(s: &TruthState) -> UnitQuaternion<f64> {
     UnitQuaternion::from_euler_angles(s.roll_rad, s.pitch_rad, s.yaw_rad)

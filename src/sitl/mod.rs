@@ -11,6 +11,8 @@
 //!   trajectory;
 //! - [`replay`]: [`replay::TlogReplay`], a recorded flight as the autopilot, with injected
 //!   outages and the log's own GNSS truth;
+//! - [`live_world`]: [`live_world::LiveWorld`], the ground camera drawn from the vehicle's
+//!   SIM_STATE truth (its I/O edge and [`live_world::LiveWorldSource`] beside it);
 //! - [`responder`]: how both answer commands; [`vehicle`]: the [`vehicle::SimVehicle`] trait
 //!   they share, and the record of what the bridge sent ([`vehicle::ReceivedVision`]).
 //!
@@ -54,6 +56,7 @@ pub mod ekf3_model;
 pub mod ekf3_params;
 pub mod flight;
 pub mod gnss;
+pub mod live_world;
 pub mod log_camera;
 pub mod noise;
 pub mod offline;

@@ -204,12 +204,31 @@ impl World {
     /// Render the scene at `t_s` into `out` (width×height grey bytes).
     pub fn render(&self, renderer: &mut Renderer, t_s: f64, out: &mut [u8]) -> RenderTruth {
         let pose = self.pose(t_s);
+        self.render_pose(renderer, t_s, Some(&pose), out)
+    }
+
+    /// Render the scene at `t_s` (backdrop, exposure, birds) with the drone at `pose` (site
+    /// NED) instead of the trajectory's: the live world's drone comes from the autopilot.
+    pub fn render_pose(
+        &self,
+        renderer: &mut Renderer,
+        t_s: f64,
+        pose: Option<&DronePose>,
+        out: &mut [u8],
+    ) -> RenderTruth {
         let birds: Vec<_> = self
             .birds
             .iter()
             .filter_map(|b| b.state(t_s, self.camera.width, self.camera.height))
             .collect();
-        renderer.render(t_s, Some(&pose), &birds, out)
+        renderer.render(t_s, pose, &birds, out)
+    }
+
+    /// The sensor's noise σ, grey levels (what [`DroneTruth::detectable`] is judged against).
+    ///
+    /// [`DroneTruth::detectable`]: crate::sim::render::DroneTruth::detectable
+    pub fn noise_sigma(&self) -> f64 {
+        self.sensor.noise_sigma as f64
     }
 }
 
