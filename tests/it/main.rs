@@ -19,6 +19,7 @@ mod live_http;
 mod reliability;
 mod sim_replay;
 mod sitl_link;
+mod sitl_live_world;
 mod sitl_pymavlink;
 mod sitl_sim_state;
 mod tlog_crash;
