@@ -52,17 +52,18 @@ use crate::geo::autopilot::{EkfFrame, NedConvention, SiteToEkf};
 use crate::geo::{Geodetic, LocalNed};
 use crate::link::apm::{self, MavMessage};
 use crate::link::framing::{FrameEncoder, RawFrame};
+use mavlink::MessageData;
 
-/// Message ids the simulated autopilot can send.
-pub const HEARTBEAT: u32 = 0;
-pub const SYSTEM_TIME: u32 = 2;
-pub const GPS_RAW_INT: u32 = 24;
-pub const ATTITUDE: u32 = 30;
-pub const GLOBAL_POSITION_INT: u32 = 33;
-pub const EKF_STATUS_REPORT: u32 = 193;
+/// Message ids the simulated autopilot can send (the crate's, not written out).
+pub const HEARTBEAT: u32 = <apm::HEARTBEAT_DATA as MessageData>::ID;
+pub const SYSTEM_TIME: u32 = <apm::SYSTEM_TIME_DATA as MessageData>::ID;
+pub const GPS_RAW_INT: u32 = <apm::GPS_RAW_INT_DATA as MessageData>::ID;
+pub const ATTITUDE: u32 = <apm::ATTITUDE_DATA as MessageData>::ID;
+pub const GLOBAL_POSITION_INT: u32 = <apm::GLOBAL_POSITION_INT_DATA as MessageData>::ID;
+pub const EKF_STATUS_REPORT: u32 = <apm::EKF_STATUS_REPORT_DATA as MessageData>::ID;
 /// The simulator's truth ([`sim_state`]): off until requested, as in ArduPilot.
-pub const SIM_STATE: u32 = 108;
-pub const SIMSTATE: u32 = 164;
+pub const SIM_STATE: u32 = <apm::SIM_STATE_DATA as MessageData>::ID;
+pub const SIMSTATE: u32 = <apm::SIMSTATE_DATA as MessageData>::ID;
 
 #[derive(Debug, Clone)]
 struct Stream {

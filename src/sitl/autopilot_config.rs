@@ -106,16 +106,20 @@ impl Default for StreamRates {
 impl StreamRates {
     /// (message id, Hz) of every stream, in a fixed order.
     pub fn by_id(&self) -> [(u32, f64); 9] {
+        use super::autopilot as id;
         [
-            (0, self.heartbeat),
-            (24, self.gps_raw_int),
-            (33, self.global_position_int),
-            (30, self.attitude),
-            (193, self.ekf_status_report),
-            (2, self.system_time),
-            (49, self.gps_global_origin),
-            (108, self.sim_state),
-            (164, self.simstate),
+            (id::HEARTBEAT, self.heartbeat),
+            (id::GPS_RAW_INT, self.gps_raw_int),
+            (id::GLOBAL_POSITION_INT, self.global_position_int),
+            (id::ATTITUDE, self.attitude),
+            (id::EKF_STATUS_REPORT, self.ekf_status_report),
+            (id::SYSTEM_TIME, self.system_time),
+            (
+                super::responder::GPS_GLOBAL_ORIGIN_ID,
+                self.gps_global_origin,
+            ),
+            (id::SIM_STATE, self.sim_state),
+            (id::SIMSTATE, self.simstate),
         ]
     }
 }

@@ -26,7 +26,8 @@ use crate::geo::Geodetic;
 use crate::link::apm::{self, MavCmd, MavMessage, MavResult};
 
 /// GPS_GLOBAL_ORIGIN's message id.
-pub const GPS_GLOBAL_ORIGIN_ID: u32 = 49;
+pub const GPS_GLOBAL_ORIGIN_ID: u32 =
+    <crate::link::apm::GPS_GLOBAL_ORIGIN_DATA as mavlink::MessageData>::ID;
 
 /// A requested stream interval.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
