@@ -17,11 +17,7 @@ use tokio::io::AsyncReadExt;
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn pymavlink_autopilot_accepts_everything_groundcam_sends() {
     let root = env!("CARGO_MANIFEST_DIR");
-    let python = format!("{root}/.venv/bin/python");
-    assert!(
-        std::path::Path::new(&python).exists(),
-        "{python} missing: run scripts/setup.sh"
-    );
+    let python = crate::common::mavpeer::python();
     let clock = SystemClock::shared();
     let link = MavLink::open(
         LinkOptions::new(LinkUrl::parse("udpin:127.0.0.1:0").unwrap()),

@@ -19,14 +19,7 @@ use serde_json::Value;
 use tokio::io::{AsyncBufReadExt, AsyncReadExt, BufReader};
 use tokio::process::{Child, ChildStdout, Command};
 
-fn python() -> String {
-    let p = format!("{}/.venv/bin/python", env!("CARGO_MANIFEST_DIR"));
-    assert!(
-        std::path::Path::new(&p).exists(),
-        "{p} is missing: run scripts/setup.sh (it installs pymavlink)"
-    );
-    p
-}
+use crate::common::mavpeer::python;
 
 /// Start the checker in `mode` and read the UDP port it bound.
 async fn checker(args: &[String]) -> (Child, BufReader<ChildStdout>, u16) {

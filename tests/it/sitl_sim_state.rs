@@ -67,14 +67,7 @@ print(json.dumps({"before": before, "acks": list(acks.values()), "sim_state": si
                   "simstate": simstate}))
 "#;
 
-fn python() -> String {
-    let p = format!("{}/.venv/bin/python", env!("CARGO_MANIFEST_DIR"));
-    assert!(
-        std::path::Path::new(&p).exists(),
-        "{p} is missing: run scripts/setup.sh (it installs pymavlink)"
-    );
-    p
-}
+use crate::common::mavpeer::python;
 
 /// The peer's sent frames of message `id`, in order.
 fn sent(frames: &[PeerFrame], id: u32) -> Vec<&PeerFrame> {

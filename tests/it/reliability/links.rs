@@ -196,11 +196,7 @@ async fn a_ground_station_on_udpin_does_not_take_the_replies() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_gps_fix_type_the_dialect_lacks_does_not_degrade_gnss() {
     let root = env!("CARGO_MANIFEST_DIR");
-    let python = format!("{root}/.venv/bin/python");
-    assert!(
-        std::path::Path::new(&python).exists(),
-        "{python} missing: run scripts/setup.sh"
-    );
+    let python = crate::common::mavpeer::python();
     let clock = SystemClock::shared();
     let link = MavLink::open(
         LinkOptions::new(LinkUrl::parse("udpin:127.0.0.1:0").unwrap()),
