@@ -441,6 +441,7 @@ impl BridgeCore {
 fn refusal_text(r: Refusal) -> &'static str {
     match r {
         Refusal::Volume => "outside the trained volume",
+        Refusal::Shape => "blob not shaped like the drone",
         Refusal::Size => "blob size does not fit range",
         Refusal::Height => "height disagrees with vehicle",
         Refusal::Motion => "a jump the vehicle cannot fly",
@@ -559,6 +560,7 @@ mod tests {
         assert!(!c.estimate_ready(), "nothing plausible to send");
         for r in [
             Refusal::Volume,
+            Refusal::Shape,
             Refusal::Size,
             Refusal::Height,
             Refusal::Motion,

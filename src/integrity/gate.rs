@@ -5,9 +5,12 @@
 //!
 //! - **Volume**: is it inside the volume the model was trained on? Beyond it σ grows; far
 //!   beyond it the estimate is refused.
+//! - **Shape**: do the blob's size cues (area, box width, height) agree on one range, as the
+//!   drone's do within their calibrated noise?
 //! - **Size**: does the blob's size fit the range the estimate puts it at? The regressor's
 //!   prior on the training volume pulls a far, small blob (a bird behind the drone) onto the
-//!   volume's wall; its size then says it is farther than the estimate.
+//!   volume's wall; its size then says it is farther than the estimate. And does it fit the
+//!   range where the drone can be (the reference below, carried forward)?
 //! - **Height**: does its height agree with the vehicle's own (barometric, valid without
 //!   GNSS)?
 //! - **Motion**: for the trusted track, can the vehicle have flown there from where the
@@ -31,7 +34,11 @@ use super::settings::IntegritySettings;
 pub enum Refusal {
     /// Outside the trained volume by more than `volume_margin_m`.
     Volume,
-    /// The blob's size puts it at another range than the estimate.
+    /// Its size cues disagree as the drone's never do: not the drone's shape (a crown, a
+    /// bird's spread wings), or the drone merged with something.
+    Shape,
+    /// The blob's size puts it at another range than the estimate, or than where the drone
+    /// can be.
     Size,
     /// Its height disagrees with the vehicle's own.
     Height,
@@ -48,8 +55,9 @@ pub enum Refusal {
 
 impl Refusal {
     /// Every reason, in the order the status line lists them.
-    pub const ALL: [Refusal; 7] = [
+    pub const ALL: [Refusal; 8] = [
         Refusal::Volume,
+        Refusal::Shape,
         Refusal::Size,
         Refusal::Height,
         Refusal::Motion,
@@ -62,6 +70,7 @@ impl Refusal {
     pub fn name(self) -> &'static str {
         match self {
             Refusal::Volume => "volume",
+            Refusal::Shape => "shape",
             Refusal::Size => "size",
             Refusal::Height => "height",
             Refusal::Motion => "motion",
@@ -76,6 +85,7 @@ impl Refusal {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct RefusalCounts {
     pub volume: u64,
+    pub shape: u64,
     pub size: u64,
     pub height: u64,
     pub motion: u64,
@@ -89,6 +99,7 @@ impl RefusalCounts {
     pub fn get(&self, r: Refusal) -> u64 {
         match r {
             Refusal::Volume => self.volume,
+            Refusal::Shape => self.shape,
             Refusal::Size => self.size,
             Refusal::Height => self.height,
             Refusal::Motion => self.motion,
@@ -101,6 +112,7 @@ impl RefusalCounts {
     fn add(&mut self, r: Refusal) {
         let c = match r {
             Refusal::Volume => &mut self.volume,
+            Refusal::Shape => &mut self.shape,
             Refusal::Size => &mut self.size,
             Refusal::Height => &mut self.height,
             Refusal::Motion => &mut self.motion,
@@ -163,12 +175,81 @@ pub struct GateInput {
     pub outside_volume_m: Option<f64>,
 }
 
-/// The blob's size against the estimate's range.
+/// The blob's size against the estimate's range, and against where the drone can be.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SizeFit {
+    /// ln of the range (m) the blob's size alone gives, and its σ (ln units) widened by
+    /// the size cues' disagreement.
     pub ln_range_size: f64,
     pub sigma_ln: f64,
+    /// σ of `ln_range_size` from the size model's calibrated noise alone: how well a blob
+    /// of the drone's shape gives its range (ln units).
+    pub sigma_ln_drone: f64,
+    /// χ² of the size cues (area, width, height) about their fused range, and its degrees
+    /// of freedom (0: one cue, nothing to compare).
+    pub cue_chi2: f64,
+    pub cue_dof: usize,
+    /// ln of the estimate's range, metres.
     pub ln_range_estimate: f64,
+    /// The camera's centre, site NED (m): ranges are measured from it.
+    pub camera_m: Vector3<f64>,
+}
+
+impl SizeFit {
+    /// Whether the size cues agree with each other as the drone's would, at `gate` σ: the
+    /// drone's area and its box's width say the same range within their calibrated noise
+    /// whatever the range; a tree crown as tall as it is wide, where the drone is flat,
+    /// or the drone merged with the crown, does not.
+    pub fn shaped_like_the_drone(&self, gate: f64) -> bool {
+        self.cue_dof == 0 || self.cue_chi2 <= chi2_threshold(gate, self.cue_dof)
+    }
+
+    /// Whether the size-only range can be the range of `p` (the drone carried forward):
+    /// within `gate` σ of the prediction along the line of sight plus the reach, widened by
+    /// `gate` σ of the drone's own size noise.
+    ///
+    /// The regressor reads range mostly from the blob's size, so an estimate's range always
+    /// agrees with its own blob; only a range known without the frame at hand can tell that
+    /// the blob has the wrong size to be the drone. A crown twice the drone's area that the
+    /// track slid onto while the drone was hidden reads as a drone at 0.7× the range, and
+    /// each such estimate, admitted by its own wide radial σ, drags the smoothed track a
+    /// little further off.
+    pub fn fits(&self, p: &Prediction, gate: f64) -> bool {
+        let los = p.position - self.camera_m;
+        let range = los.norm();
+        if range.is_nan() || range <= 0.0 {
+            return true;
+        }
+        let sigma_along = (los / range).component_mul(&p.sigma_m).norm();
+        let slack = gate * sigma_along + p.reach_m;
+        let hi = (range + slack).ln() + gate * self.sigma_ln_drone;
+        let lo = if range > slack {
+            (range - slack).ln() - gate * self.sigma_ln_drone
+        } else {
+            f64::NEG_INFINITY
+        };
+        (lo..=hi).contains(&self.ln_range_size)
+    }
+}
+
+/// The χ² (with `dof` degrees of freedom, 1 or 2) exceeded as rarely as a normal variable
+/// exceeds ±`gate` σ.
+fn chi2_threshold(gate: f64, dof: usize) -> f64 {
+    match dof {
+        1 => gate * gate,
+        // χ²₂ survival is exp(−x/2).
+        _ => -2.0 * normal_two_sided_tail(gate).ln(),
+    }
+}
+
+/// P(|Z| > z) of a standard normal variable (Abramowitz & Stegun 7.1.26, error < 1.5e-7).
+fn normal_two_sided_tail(z: f64) -> f64 {
+    let x = z.abs() / std::f64::consts::SQRT_2;
+    let t = 1.0 / (1.0 + 0.3275911 * x);
+    let poly = t
+        * (0.254829592
+            + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429))));
+    (poly * (-x * x).exp()).max(f64::MIN_POSITIVE)
 }
 
 /// The gate's verdict.
@@ -278,6 +359,9 @@ impl IntegrityGate {
             scale *= 1.0 + out / self.s.volume_margin_m;
         }
         if let Some(f) = x.size {
+            if !f.shaped_like_the_drone(g) {
+                return Verdict::Refuse(Refusal::Shape);
+            }
             if (f.ln_range_size - f.ln_range_estimate).abs() > g * f.sigma_ln {
                 return Verdict::Refuse(Refusal::Size);
             }
@@ -298,6 +382,9 @@ impl IntegrityGate {
             let nis = self.note_innovation(&p, x);
             if !p.admits(&x.position, &x.sigma_m, g) {
                 return Verdict::Refuse(Refusal::Motion);
+            }
+            if x.size.is_some_and(|f| !f.fits(&p, g)) {
+                return Verdict::Refuse(Refusal::Size);
             }
             // While GNSS is good its position is independent of the camera: a track that
             // drifted onto something else is refused however smoothly it moved there.
@@ -323,6 +410,10 @@ impl IntegrityGate {
         if !expected.admits(&x.position, &x.sigma_m, g) {
             self.probation = None;
             return Verdict::Refuse(Refusal::Prior);
+        }
+        if x.size.is_some_and(|f| !f.fits(&expected, g)) {
+            self.probation = None;
+            return Verdict::Refuse(Refusal::Size);
         }
         let hits = match self.probation {
             Some(p) if p.track == x.track => p.hits + 1,

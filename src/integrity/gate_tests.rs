@@ -189,7 +189,11 @@ fn a_blob_whose_size_says_another_range_is_refused() {
         size: Some(SizeFit {
             ln_range_size: 100f64.ln(),
             sigma_ln: 0.05,
+            sigma_ln_drone: 0.05,
+            cue_chi2: 0.0,
+            cue_dof: 0,
             ln_range_estimate: 41f64.ln(),
+            camera_m: Vector3::zeros(),
         }),
         ..est(0, 1, p)
     };
@@ -198,7 +202,11 @@ fn a_blob_whose_size_says_another_range_is_refused() {
         size: Some(SizeFit {
             ln_range_size: 42f64.ln(),
             sigma_ln: 0.05,
+            sigma_ln_drone: 0.05,
+            cue_chi2: 0.0,
+            cue_dof: 0,
             ln_range_estimate: 41f64.ln(),
+            camera_m: Vector3::zeros(),
         }),
         ..est(40 * MS, 1, p)
     };
@@ -263,4 +271,114 @@ fn scattered_estimates_inflate_sigma_consistent_ones_do_not() {
     assert!(scattered.x > 2.0, "{scattered}");
     assert!((scattered.y - 1.0).abs() < 1e-9 && (scattered.z - 1.0).abs() < 1e-9);
     assert_eq!(run(0.0), Vector3::repeat(1.0));
+}
+
+/// A size fit for a blob whose size says `size_range_m` (σ `sd` from the cues' disagreement,
+/// 0.02 the size model's own), the estimate at `estimate_range_m`, the camera at the origin.
+fn size_says(size_range_m: f64, sd: f64, estimate_range_m: f64) -> SizeFit {
+    SizeFit {
+        ln_range_size: size_range_m.ln(),
+        sigma_ln: sd,
+        sigma_ln_drone: 0.02,
+        cue_chi2: 0.0,
+        cue_dof: 1,
+        ln_range_estimate: estimate_range_m.ln(),
+        camera_m: Vector3::zeros(),
+    }
+}
+
+#[test]
+fn a_blob_whose_size_cues_disagree_is_not_shaped_like_the_drone() {
+    let p = [40.0, 10.0, -10.0];
+    let range = Vector3::from(p).norm();
+    let ctx = gnss_at(0, p);
+    let mut gate = IntegrityGate::new(&settings());
+    // Area and box width 5σ apart (χ² 25 with one degree of freedom): a crown as tall as it
+    // is wide where the drone is flat.
+    let crown = GateInput {
+        size: Some(SizeFit {
+            cue_chi2: 25.0,
+            ..size_says(range, 0.1, range)
+        }),
+        ..est(0, 1, p)
+    };
+    assert_eq!(gate.check(&crown, &ctx), Verdict::Refuse(Refusal::Shape));
+    // Counter-check: the same blob with cues 3σ apart is taken (it starts proving itself).
+    let drone = GateInput {
+        size: Some(SizeFit {
+            cue_chi2: 9.0,
+            ..size_says(range, 0.1, range)
+        }),
+        ..est(40 * MS, 1, p)
+    };
+    assert_eq!(gate.check(&drone, &ctx), Verdict::Refuse(Refusal::Proving));
+    // Two degrees of freedom: the bar is χ²₂ at the same tail (≈ 19.3 for 4σ), not 16.
+    let three_cues = |chi2: f64| SizeFit {
+        cue_chi2: chi2,
+        cue_dof: 2,
+        ..size_says(range, 0.1, range)
+    };
+    assert!(three_cues(18.0).shaped_like_the_drone(4.0));
+    assert!(!three_cues(20.0).shaped_like_the_drone(4.0));
+}
+
+#[test]
+fn a_trusted_track_that_slid_onto_a_larger_blob_is_refused_by_the_range_its_size_gives() {
+    let drone = [50.0, 0.0, -5.0];
+    let range = Vector3::from(drone).norm();
+    // The track slid onto a crown twice the drone's area: its size says 0.7× the range,
+    // the estimate follows it, and the regressor's σ along the line of sight is wide enough
+    // (15 m) for the motion check to pass it.
+    let crown_at = [35.0, 0.0, -3.5];
+    let crown = |t: i64, size: Option<SizeFit>| GateInput {
+        sigma_m: Vector3::new(15.0, 0.5, 0.5),
+        size,
+        ..est(t, 1, crown_at)
+    };
+    let run = |size: Option<SizeFit>| {
+        let mut gate = IntegrityGate::new(&settings());
+        let t = prove(&mut gate, &gnss_at(0, drone), 0, 1, drone);
+        commit(&mut gate, t, 1, drone);
+        gate.check(&crown(t + 40 * MS, size), &GateContext::default())
+    };
+    let fit = size_says(0.7 * range, 0.13, 0.7 * range);
+    assert_eq!(run(Some(fit)), Verdict::Refuse(Refusal::Size));
+    // Counter-check: without the size fact the motion check alone lets it through.
+    assert!(matches!(run(None), Verdict::Accept { .. }));
+    // The drone itself, its size saying its range, continues.
+    let mut gate = IntegrityGate::new(&settings());
+    let t = prove(&mut gate, &gnss_at(0, drone), 0, 1, drone);
+    commit(&mut gate, t, 1, drone);
+    let own = GateInput {
+        size: Some(size_says(range * 1.01, 0.02, range)),
+        ..est(t + 40 * MS, 1, drone)
+    };
+    assert!(matches!(
+        gate.check(&own, &GateContext::default()),
+        Verdict::Accept { .. }
+    ));
+}
+
+#[test]
+fn a_track_back_from_a_gap_must_have_the_size_of_the_drone_where_it_can_be() {
+    let drone = [50.0, 0.0, -5.0];
+    let range = Vector3::from(drone).norm();
+    let run = |size: Option<SizeFit>| {
+        let mut gate = IntegrityGate::new(&settings());
+        let t = prove(&mut gate, &gnss_at(0, drone), 0, 1, drone);
+        commit(&mut gate, t, 1, drone);
+        // A new track 1 s later, where the drone can be, with a wide radial σ.
+        let x = GateInput {
+            sigma_m: Vector3::new(15.0, 0.5, 0.5),
+            size,
+            ..est(t + 1_000 * MS, 9, [38.0, 0.0, -4.0])
+        };
+        gate.check(&x, &GateContext::default())
+    };
+    assert_eq!(
+        run(Some(size_says(0.6 * range, 0.13, 0.76 * range))),
+        Verdict::Refuse(Refusal::Size)
+    );
+    // Counter-check: without the size fact it starts proving itself.
+    assert_eq!(run(None), Verdict::Refuse(Refusal::Proving));
 }

@@ -120,13 +120,18 @@ pub fn input(model: &Model, t_us: i64, track: u64, obs: &Observation, est: &Esti
         outside_volume_m: None,
     };
     if let PointModel::Best(b) = &model.point {
-        let (ln_size, sd) = b.range_cues(obs).fused;
+        let cues = b.range_cues(obs);
+        let (ln_size, sd) = cues.fused;
         let range = (est.ned - b.camera.centre).norm();
         if ln_size.is_finite() && sd.is_finite() && range > 0.0 {
             x.size = Some(gate::SizeFit {
                 ln_range_size: ln_size,
                 sigma_ln: sd,
+                sigma_ln_drone: cues.plain_sd,
+                cue_chi2: cues.agreement.0,
+                cue_dof: cues.agreement.1,
                 ln_range_estimate: range.ln(),
+                camera_m: b.camera.centre,
             });
         }
         x.outside_volume_m = b.training_volume().map(|(lo, hi)| {

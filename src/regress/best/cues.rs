@@ -522,9 +522,42 @@ pub(super) fn fuse(
     present: &[bool; 3],
     corr: &[f64; 9],
 ) -> (f64, f64) {
+    let f = fuse_detail(est, sd, present, corr);
+    (f.t, f.var)
+}
+
+/// A fusion of the range cues and how well they agreed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct Fusion {
+    /// Fused ln range and its variance, widened by the disagreement (what [`fuse`] gives).
+    pub t: f64,
+    pub var: f64,
+    /// The variance from the cues' calibrated noise alone: how well a drone-shaped blob
+    /// gives its range.
+    pub plain_var: f64,
+    /// χ² of the cues kept about `t`, and its degrees of freedom (cues kept − 1; 0 with one
+    /// cue).
+    pub chi2: f64,
+    pub dof: usize,
+}
+
+/// [`fuse`], with the plain variance and the cues' agreement kept apart.
+pub(super) fn fuse_detail(
+    est: &[f64; 3],
+    sd: &[f64; 3],
+    present: &[bool; 3],
+    corr: &[f64; 9],
+) -> Fusion {
     let first = present.iter().position(|&p| p).unwrap_or(0);
     let Some((mut t, mut var, mut chi2)) = gls(est, sd, present, corr) else {
-        return (est[first], sd[first] * sd[first]);
+        let var = sd[first] * sd[first];
+        return Fusion {
+            t: est[first],
+            var,
+            plain_var: var,
+            chi2: 0.0,
+            dof: 0,
+        };
     };
     let mut kept = present.iter().filter(|&&p| p).count();
     if kept == 3 && chi2 > INCONSISTENT_CHI2_3 {
@@ -538,11 +571,18 @@ pub(super) fn fuse(
             kept = 2;
         }
     }
+    let plain_var = var;
     let dof = kept - 1;
     if dof > 0 {
         var *= (chi2 / dof as f64).max(1.0);
     }
-    (t, var)
+    Fusion {
+        t,
+        var,
+        plain_var,
+        chi2,
+        dof,
+    }
 }
 
 /// Generalised least squares over the cues in `present`: (ln range, variance, χ² of the

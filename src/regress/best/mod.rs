@@ -25,7 +25,7 @@ mod view_table;
 
 pub use cues::{CueKind, CueSet, RangeCue, PHI};
 
-use cues::{cue_estimates, expected_ln_measure, fit_cue_set, fuse, ray, Ray, FOLDS};
+use cues::{cue_estimates, expected_ln_measure, fit_cue_set, fuse, fuse_detail, ray, Ray, FOLDS};
 
 use super::gbdt::{Binned, Gbdt, GbdtParams, Growth};
 use super::geometric::{calibrate, CameraFit};
@@ -93,8 +93,14 @@ impl VolumePrior {
 pub struct RangeCues {
     /// Area, width, height (None: unused or unmeasured).
     pub per_cue: [Option<(f64, f64)>; 3],
-    /// The fused estimate.
+    /// The fused estimate (σ widened by the cues' disagreement).
     pub fused: (f64, f64),
+    /// σ of the fused ln range from the cues' calibrated noise alone (ln units).
+    pub plain_sd: f64,
+    /// χ² of the cues about the fused range and its degrees of freedom: a blob the drone's
+    /// shape cannot make (a tree crown as tall as it is wide where the drone is flat) has
+    /// cues that disagree at every range.
+    pub agreement: (f64, usize),
 }
 
 /// The fitted `best` model.
@@ -450,10 +456,12 @@ impl BestModel {
         let r = ray(&self.camera, &kinv, o.u, o.v, o.att.as_ref());
         let set = self.cue_set(o);
         let (est, sd, present) = cue_estimates(set, &r, o);
-        let (t, var) = fuse(&est, &sd, &present, &set.corr);
+        let f = fuse_detail(&est, &sd, &present, &set.corr);
         RangeCues {
             per_cue: [0, 1, 2].map(|k| present[k].then_some((est[k], sd[k]))),
-            fused: (t, var.max(0.0).sqrt()),
+            fused: (f.t, f.var.max(0.0).sqrt()),
+            plain_sd: f.plain_var.max(0.0).sqrt(),
+            agreement: (f.chi2, f.dof),
         }
     }
 
