@@ -27,6 +27,7 @@ use serde::Serialize;
 
 use super::reference::{tightest, Kinematics, Prediction, Reference, ReferenceKind};
 use super::settings::IntegritySettings;
+use crate::regress::metrics::normal_two_sided_tail;
 
 /// Why an estimate was refused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
@@ -240,16 +241,6 @@ fn chi2_threshold(gate: f64, dof: usize) -> f64 {
         // χ²₂ survival is exp(−x/2).
         _ => -2.0 * normal_two_sided_tail(gate).ln(),
     }
-}
-
-/// P(|Z| > z) of a standard normal variable (Abramowitz & Stegun 7.1.26, error < 1.5e-7).
-fn normal_two_sided_tail(z: f64) -> f64 {
-    let x = z.abs() / std::f64::consts::SQRT_2;
-    let t = 1.0 / (1.0 + 0.3275911 * x);
-    let poly = t
-        * (0.254829592
-            + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429))));
-    (poly * (-x * x).exp()).max(f64::MIN_POSITIVE)
 }
 
 /// The gate's verdict.

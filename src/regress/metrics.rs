@@ -125,8 +125,44 @@ pub fn percentile(values: &[f64], q: f64) -> f64 {
     v[lo] + (v[hi] - v[lo]) * (pos - lo as f64)
 }
 
+/// P(|Z| > z) of a standard normal variable (Abramowitz & Stegun 7.1.26, absolute error
+/// below 1.5e-7).
+pub fn normal_two_sided_tail(z: f64) -> f64 {
+    let x = z.abs() / std::f64::consts::SQRT_2;
+    let t = 1.0 / (1.0 + 0.327_591_1 * x);
+    let poly = t
+        * (0.254_829_592
+            + t * (-0.284_496_736
+                + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))));
+    (poly * (-x * x).exp()).max(f64::MIN_POSITIVE)
+}
+
+/// The z for which ±z σ holds a share `coverage` of a normal variable (1.96 for 0.95).
+pub fn two_sided_z(coverage: f64) -> f64 {
+    let tail = (1.0 - coverage).clamp(1e-12, 1.0);
+    let (mut lo, mut hi) = (0.0f64, 10.0f64);
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if normal_two_sided_tail(mid) > tail {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn normal_tails_and_quantiles_are_the_tables() {
+        assert!((two_sided_z(0.95) - 1.959_964).abs() < 1e-5);
+        assert!((two_sided_z(0.99) - 2.575_829).abs() < 1e-5);
+        assert!((normal_two_sided_tail(4.0) - 6.334e-5).abs() < 1e-7);
+        assert!((normal_two_sided_tail(0.0) - 1.0).abs() < 1e-6);
+    }
+
     use super::*;
 
     #[test]

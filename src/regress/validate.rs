@@ -315,22 +315,32 @@ fn check_svr(at: &str, m: &SvrModel) -> Result<(), Invalid> {
 }
 
 fn check_sigma(at: &str, s: &SigmaModel) -> Result<(), Invalid> {
-    let scale = match s {
-        SigmaModel::Scaled { scale } => scale,
+    let (scale, tail) = match s {
+        SigmaModel::Scaled { scale, tail } => (scale, tail),
         SigmaModel::Learned {
             features,
             shape,
             scale,
+            tail,
         } => {
             check_features(&format!("{at}.features"), features)?;
             for (k, g) in shape.iter().enumerate() {
                 check_gbdt(&format!("{at}.shape[{k}]"), g, features.len())?;
             }
-            scale
+            (scale, tail)
         }
     };
     for (k, &x) in scale.iter().enumerate() {
         non_negative(&format!("{at}.scale[{k}]"), x)?;
+    }
+    for (k, &x) in tail.iter().enumerate() {
+        finite(&format!("{at}.tail[{k}]"), x)?;
+        if x < 1.0 {
+            return Err(bad(
+                &format!("{at}.tail[{k}]"),
+                format!("{x} is below 1 (it only ever widens σ)"),
+            ));
+        }
     }
     Ok(())
 }

@@ -163,10 +163,24 @@ fn a_degenerate_camera_is_refused() {
 #[test]
 fn negative_sigma_and_other_out_of_range_values_are_refused() {
     let v = model_json(RegressorKind::Best);
+    // A model file written before σ had its tail factor loads with none (σ as it was).
+    let mut old = v.clone();
+    old["model"]["sigma"]
+        .as_object_mut()
+        .expect("sigma object")
+        .remove("tail");
+    let loaded: super::super::Model =
+        serde_json::from_value(old["model"].clone()).expect("a model without tail loads");
+    assert_eq!(loaded.sigma.tail(), nalgebra::Vector3::repeat(1.0));
     refused(
         &v,
         |m| m["model"]["sigma"]["scale"][0] = json!(-1.0),
         &["field `model.sigma.scale[0]`: -1 is negative"],
+    );
+    refused(
+        &v,
+        |m| m["model"]["sigma"]["tail"][1] = json!(0.5),
+        &["field `model.sigma.tail[1]`: 0.5 is below 1"],
     );
     refused(
         &v,
