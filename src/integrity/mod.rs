@@ -121,10 +121,6 @@ pub fn input(model: &Model, t_us: i64, track: u64, obs: &Observation, est: &Esti
     };
     if let PointModel::Best(b) = &model.point {
         let cues = b.range_cues(obs);
-        if std::env::var("GC_DEBUG").is_ok() {
-            let r = (est.ned - b.camera.centre).norm();
-            eprintln!("CUES {:.2} tr{} a{:.0} w{:?} h{:?} att{} per {:?} fused ({:.1}, {:.3}, plain {:.3}) chi2 {:.1}/{} est_r {:.1} sig {:.2} {:.2} {:.2}", t_us as f64*1e-6, track, obs.area, obs.w, obs.h, obs.att.is_some(), cues.per_cue.map(|c| c.map(|(e,s)| ((e.exp()*10.0).round()/10.0, (s*1000.0).round()/1000.0))), cues.fused.0.exp(), cues.fused.1, cues.plain_sd, cues.agreement.0, cues.agreement.1, r, est.sigma.x, est.sigma.y, est.sigma.z);
-        }
         let (ln_size, sd) = cues.fused;
         let range = (est.ned - b.camera.centre).norm();
         if ln_size.is_finite() && sd.is_finite() && range > 0.0 {
