@@ -15,6 +15,7 @@ pub mod features;
 pub mod geo;
 pub mod integrity;
 pub mod link;
+pub mod mission;
 pub mod regress;
 pub mod session;
 pub mod sim;

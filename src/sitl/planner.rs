@@ -407,7 +407,7 @@ struct Leg {
 /// Lawnmower waypoints over a rectangle: one pattern per height, lines `spacing` apart along
 /// `axis` (swapped per height when `alternate`), each pattern starting from the corner nearest
 /// to where the previous one ended.
-fn survey_points(
+pub(crate) fn survey_points(
     from: Vector3<f64>,
     north: [f64; 2],
     east: [f64; 2],

@@ -362,6 +362,7 @@ pub fn wrap_pi(a: f64) -> f64 {
 
 #[path = "planner.rs"]
 mod planner;
+pub(crate) use planner::survey_points;
 use planner::{plan_once, REFERENCE_ACCEL_SHARE};
 
 #[cfg(test)]
