@@ -51,6 +51,10 @@ pub enum Command {
     /// The embedded default: a simulated collection flight, training on it, and a landing
     /// with GNSS lost flown with the bridge; metrics JSON, tlogs and plots.
     Sim(SimArgs),
+    /// The operator's mission against an external simulated vehicle (ArduPilot SITL): take
+    /// off with GPS, collect, train, cut the simulated GPS and land on the camera's estimates,
+    /// the camera rendered live from the vehicle's SIM_STATE truth.
+    FlySitl(FlySitlArgs),
     /// Benchmarks that print the figures the issues ask for (release build).
     Bench(BenchArgs),
 }
@@ -70,6 +74,34 @@ pub struct SimArgs {
     /// render, exactly reproducible) instead of in real time over UDP loopback.
     #[arg(long)]
     pub fast: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct FlySitlArgs {
+    /// The vehicle's link the mission commands on (ArduPilot SITL SERIAL0).
+    #[arg(long, value_name = "URL", default_value = "tcpout:127.0.0.1:5760")]
+    pub autopilot: String,
+    /// The vehicle's link the bridge sends on (ArduPilot SITL SERIAL1).
+    #[arg(long, value_name = "URL", default_value = "tcpout:127.0.0.1:5762")]
+    pub bridge_link: String,
+    /// Scenario whose site, camera, scene and flight are flown (file or embedded name).
+    #[arg(long, value_name = "FILE|NAME")]
+    pub scenario: Option<String>,
+    /// Output folder (default: fly-sitl-out/NAME).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Use this model instead of collecting and training (the collection legs are skipped).
+    #[arg(long, value_name = "M.json")]
+    pub model: Option<PathBuf>,
+    /// The control run: no collection, no bridge; the GPS is cut all the same.
+    #[arg(long)]
+    pub no_bridge: bool,
+    /// Give up (and ask for LAND) after this many seconds.
+    #[arg(long, default_value_t = 900.0, value_name = "S")]
+    pub timeout_s: f64,
+    /// Print the mission's JSON object instead of the report.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

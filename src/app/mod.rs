@@ -8,6 +8,9 @@ pub mod bench_vision;
 pub mod collect;
 pub mod detect;
 pub mod eval;
+pub mod fly_sitl;
+pub mod fly_sitl_io;
+pub mod fly_sitl_report;
 pub mod plots;
 pub mod progress;
 pub mod replay;
@@ -77,7 +80,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     // early step (a sim's training) is kept and ends the job at its next stop point. `sim
     // --fast` flies on simulated time with no stop point: the signal's default action ends it.
     let stops_cleanly = match &cli.command {
-        Command::Run(_) | Command::Collect(_) | Command::Replay(_) => true,
+        Command::Run(_) | Command::Collect(_) | Command::Replay(_) | Command::FlySitl(_) => true,
         Command::Sim(a) => !a.fast,
         _ => false,
     };
@@ -92,6 +95,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Run(a) => run::run(a, &settings),
         Command::Collect(a) => collect::run(a, &settings),
         Command::Sim(a) => sim::run(a, &settings),
+        Command::FlySitl(a) => fly_sitl::run(a, &settings),
         Command::Replay(a) => replay::run(a, &settings),
         Command::Bench(b) => match &b.which {
             BenchKind::Regress(a) => bench_regress::run(a, &settings),
