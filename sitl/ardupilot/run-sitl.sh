@@ -53,12 +53,13 @@ fi
 
 # Inside the namespace: only loopback, so nothing reaches or leaves the machine's network.
 ip link set lo up
-cd "$SITL_DIR"
 home=${SITL_HOME:--35.363261,149.165230,584,353}
+# The vehicle runs in $SITL_DIR (its eeprom.bin and logs); COMMAND in the caller's directory,
+# so that relative paths in it still mean what they meant.
 # shellcheck disable=SC2086 # SITL_ARGS is a list of words
-"$SITL_BIN" --model + --speedup "${SITL_SPEEDUP:-1}" --home "$home" -I0 --wipe \
+(cd "$SITL_DIR" && exec "$SITL_BIN" --model + --speedup "${SITL_SPEEDUP:-1}" --home "$home" -I0 --wipe \
   --defaults "$SITL_DEFAULTS_FILE,$SITL_PARAMS_FILE" --serial0 tcp:0 --serial1 tcp:2 \
-  ${SITL_ARGS:-} >arducopter.log 2>&1 &
+  ${SITL_ARGS:-} >arducopter.log 2>&1) &
 vehicle=$!
 stop() {
   kill "$vehicle" 2>/dev/null || true
@@ -68,7 +69,7 @@ trap stop EXIT
 # Wait (at most 30 s) until SERIAL0 listens; the command may connect to either port after that.
 for _ in $(seq 300); do
   kill -0 "$vehicle" 2>/dev/null || {
-    tail -20 arducopter.log >&2
+    tail -20 "$SITL_DIR/arducopter.log" >&2
     die "arducopter exited during start-up (log: $SITL_DIR/arducopter.log)"
   }
   ss -Hltn 'sport = :5760' | grep -q . && break
