@@ -18,6 +18,7 @@ mod link_udp;
 mod live_http;
 mod reliability;
 mod sim_replay;
+mod sitl_ardupilot;
 mod sitl_link;
 mod sitl_live_world;
 mod sitl_pymavlink;
