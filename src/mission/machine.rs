@@ -29,35 +29,59 @@ use nalgebra::Vector3;
 pub use super::types::*;
 use crate::sitl::trajectory::Phase;
 
-/// The carrot on one straight piece.
+/// The carrot on one straight piece: a trapezoidal speed profile from rest to rest (speeds
+/// m/s, acceleration m/s², times s of the edge's clock). ArduCopter's GUIDED controller
+/// shapes its own path to each position-and-velocity target; a target that jumps to cruise
+/// speed leaves it a second behind, and it then flies faster than the cruise to catch up
+/// (7 m/s on a 4 m/s approach, measured against SITL).
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct Carrot {
-    from: Vector3<f64>,
-    to: Vector3<f64>,
-    speed: f64,
-    start_s: f64,
-    yaw: f64,
+pub(crate) struct Carrot {
+    pub from: Vector3<f64>,
+    pub to: Vector3<f64>,
+    pub speed: f64,
+    pub accel: f64,
+    pub start_s: f64,
+    pub yaw: f64,
 }
 
 impl Carrot {
-    fn at(&self, t_s: f64) -> (Vector3<f64>, Vector3<f64>) {
+    /// (cruise speed reached, time to reach it, total time) of the piece.
+    fn profile(&self) -> (f64, f64, f64) {
+        let len = (self.to - self.from).norm();
+        let a = self.accel.max(1e-3);
+        let v = self.speed.min((a * len).sqrt());
+        let t_acc = v / a;
+        let cruise = (len - v * t_acc).max(0.0) / v.max(1e-9);
+        (v, t_acc, 2.0 * t_acc + cruise)
+    }
+
+    /// Position (site NED m) and velocity (NED m/s) of the carrot at `t_s`.
+    pub fn at(&self, t_s: f64) -> (Vector3<f64>, Vector3<f64>) {
         let d = self.to - self.from;
         let len = d.norm();
         if len < 1e-6 {
             return (self.to, Vector3::zeros());
         }
-        let s = (self.speed * (t_s - self.start_s).max(0.0)).min(len);
         let dir = d / len;
-        let v = if s < len {
-            dir * self.speed
+        let (v, t_acc, total) = self.profile();
+        let a = self.accel.max(1e-3);
+        let tau = (t_s - self.start_s).max(0.0);
+        let (s, speed) = if tau >= total {
+            (len, 0.0)
+        } else if tau < t_acc {
+            (0.5 * a * tau * tau, a * tau)
+        } else if tau <= total - t_acc {
+            (0.5 * v * t_acc + v * (tau - t_acc), v)
         } else {
-            Vector3::zeros()
+            let r = total - tau;
+            (len - 0.5 * a * r * r, a * r)
         };
-        (self.from + dir * s, v)
+        (self.from + dir * s.min(len), dir * speed)
     }
 
-    fn done(&self, t_s: f64) -> bool {
-        self.speed * (t_s - self.start_s) >= (self.to - self.from).norm()
+    /// The carrot has reached the end of the piece.
+    pub fn done(&self, t_s: f64) -> bool {
+        t_s - self.start_s >= self.profile().2
     }
 }
 
@@ -164,6 +188,7 @@ impl Mission {
             from,
             to,
             speed,
+            accel: self.cfg.carrot_accel_mps2,
             start_s: t_s,
             yaw: self.yaw,
         });
@@ -332,6 +357,7 @@ impl Mission {
                 from: here,
                 to: here,
                 speed: 1.0,
+                accel: 1.0,
                 start_s: t_s,
                 yaw: self.yaw,
             });

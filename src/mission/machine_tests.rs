@@ -252,11 +252,50 @@ fn a_vehicle_that_never_arms_fails_the_mission_after_the_timeout() {
 #[test]
 fn the_hover_after_the_cut_makes_room_for_twenty_seconds_before_touchdown() {
     let cfg = MissionConfig::new(plan());
-    let approach = cfg.plan.approach_length_m() / cfg.plan.approach_speed_mps;
+    let v = cfg.plan.approach_speed_mps;
+    let approach = cfg.plan.approach_length_m() / v + v / cfg.carrot_accel_mps2;
     let land = 2.5 / 0.5 + 1.0;
     let hold = cfg.hold_after_cut_s();
-    assert!((hold + approach + STOP_ESTIMATE_S + land - 20.0).abs() < 1e-9);
+    let wanted = 20.0 - approach - STOP_ESTIMATE_S - land;
+    assert_eq!(hold, wanted.max(cfg.min_hold_after_cut_s));
+    let mut slow = cfg.clone();
+    slow.cut_lead_s = 30.0;
+    assert!((slow.hold_after_cut_s() + approach + STOP_ESTIMATE_S + land - 30.0).abs() < 1e-9);
     let mut short = cfg.clone();
     short.cut_lead_s = 5.0;
     assert_eq!(short.hold_after_cut_s(), 3.0);
+}
+
+#[test]
+fn the_carrot_speeds_up_and_slows_down_within_its_limits_and_ends_on_the_point() {
+    let c = Carrot {
+        from: Vector3::zeros(),
+        to: Vector3::new(30.0, 0.0, 0.0),
+        speed: 4.0,
+        accel: 1.5,
+        start_s: 10.0,
+        yaw: 0.0,
+    };
+    let mut last = (Vector3::zeros(), 0.0);
+    for i in 0..300 {
+        let t = 10.0 + i as f64 * 0.1;
+        let (p, v) = c.at(t);
+        assert!(v.norm() <= 4.0 + 1e-9);
+        assert!((v.norm() - last.1).abs() <= 1.5 * 0.1 + 1e-9, "at {t}");
+        assert!(p.x >= last.0.x - 1e-12 && p.x <= 30.0);
+        last = (p, v.norm());
+    }
+    // 30 m at 4 m/s with 1.5 m/s² ramps: 30/4 + 4/1.5 s.
+    let total = 30.0 / 4.0 + 4.0 / 1.5;
+    assert!(!c.done(10.0 + total - 0.05) && c.done(10.0 + total + 1e-9));
+    assert_eq!(c.at(10.0 + total + 1.0), (c.to, Vector3::zeros()));
+    // A piece too short for the cruise speed peaks lower.
+    let short = Carrot {
+        to: Vector3::new(2.0, 0.0, 0.0),
+        ..c
+    };
+    let peak = (0..100)
+        .map(|i| short.at(10.0 + i as f64 * 0.05).1.norm())
+        .fold(0.0, f64::max);
+    assert!(peak <= (1.5f64 * 2.0).sqrt() + 1e-9 && peak > 1.5, "{peak}");
 }

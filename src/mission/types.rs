@@ -38,6 +38,9 @@ pub struct MissionConfig {
     pub retry_s: f64,
     /// Seconds between position targets.
     pub target_period_s: f64,
+    /// Acceleration of the moving target at the start and end of each piece, m/s²
+    /// (ArduCopter's WPNAV_ACCEL default is 2.5).
+    pub carrot_accel_mps2: f64,
     /// Give up arming after this long, s.
     pub arm_timeout_s: f64,
     /// LAND only once the vehicle holds still above the pad: within this horizontal distance
@@ -63,6 +66,7 @@ impl MissionConfig {
             accept_radius_m: 1.0,
             retry_s: 1.0,
             target_period_s: 0.25,
+            carrot_accel_mps2: 1.5,
             arm_timeout_s: 180.0,
             still_radius_m: 0.3,
             still_mps: 0.2,
@@ -71,11 +75,12 @@ impl MissionConfig {
     }
 
     /// The hover after the cut, s: the cut comes `cut_lead_s` before the expected touchdown
-    /// (approach at its speed, [`STOP_ESTIMATE_S`] to stop above the pad, LAND from the final
+    /// (approach at its speed plus the speed-up and slow-down, [`STOP_ESTIMATE_S`] to stop above the pad, LAND from the final
     /// height at `land_speed_mps`, 1 s to disarm), never less than `min_hold_after_cut_s`.
     pub fn hold_after_cut_s(&self) -> f64 {
         let p = &self.plan;
-        let approach = p.approach_length_m() / p.approach_speed_mps;
+        let approach = p.approach_length_m() / p.approach_speed_mps
+            + p.approach_speed_mps / self.carrot_accel_mps2;
         let land = -p.approach_end.z / self.land_speed_mps + 1.0;
         (self.cut_lead_s - approach - STOP_ESTIMATE_S - land).max(self.min_hold_after_cut_s)
     }
