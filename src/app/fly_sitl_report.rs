@@ -72,7 +72,7 @@ pub fn print_report(r: &FlyReport) {
         "  pad {:.1} m from the camera, approach {:.1} m; GPS cut {} before the disarm",
         r.pad_from_camera_m,
         r.approach_length_m,
-        fmt(s.cut_to_touchdown_s, "s")
+        fmt(s.cut_to_disarm_s, "s")
     );
     println!(
         "  touchdown (truth) {} from the pad | EKF vs truth in the outage: horizontal p95 {}, max {} ({} samples)",

@@ -40,7 +40,7 @@ pub struct MissionScore {
     /// The truth at the disarm, site NED m.
     pub touchdown_ned_m: Option<[f64; 3]>,
     /// From the GPS cut (first PARAM_SET) to the disarm, s.
-    pub cut_to_touchdown_s: Option<f64>,
+    pub cut_to_disarm_s: Option<f64>,
     /// The vehicle's horizontal estimate against the truth from the cut to the disarm, m.
     pub ekf_horizontal_p95_m: Option<f64>,
     pub ekf_horizontal_max_m: Option<f64>,
@@ -117,7 +117,7 @@ pub fn score_mission(
         return s;
     };
     let end = times.disarmed_s.unwrap_or(f64::INFINITY);
-    s.cut_to_touchdown_s = times.disarmed_s.map(|d| d - cut);
+    s.cut_to_disarm_s = times.disarmed_s.map(|d| d - cut);
     let inside = |t: f64| t >= cut && t <= end;
     let errors: Vec<f64> = rec
         .estimate
@@ -169,7 +169,7 @@ mod tests {
         };
         let s = score_mission(&rec, &times, &[], pad);
         assert!((s.touchdown_error_m.unwrap() - 0.25).abs() < 1e-9);
-        assert!((s.cut_to_touchdown_s.unwrap() - 15.0).abs() < 1e-9);
+        assert!((s.cut_to_disarm_s.unwrap() - 15.0).abs() < 1e-9);
         assert_eq!(s.ekf_samples_in_outage, 150);
         assert!((s.ekf_horizontal_p95_m.unwrap() - 0.3).abs() < 1e-9);
         assert!((s.ekf_horizontal_max_m.unwrap() - 2.0).abs() < 1e-9);

@@ -52,7 +52,7 @@ fn arducopter_lands_on_the_camera_after_the_gps_cut() {
     let r = fly(&bin, dir.path(), &[]);
     assert_eq!(r["finished"], "Done", "{r:#}");
     assert!(num(&r, "pad_from_camera_m") <= 40.0);
-    assert!(num(&r, "cut_to_touchdown_s") >= 20.0, "{r:#}");
+    assert!(num(&r, "cut_to_disarm_s") >= 20.0, "{r:#}");
     assert!(num(&r, "touchdown_error_m") <= 1.0, "{r:#}");
     assert!(num(&r, "ekf_horizontal_p95_m") <= 1.0, "{r:#}");
     assert_eq!(r["failsafes"].as_array().map(Vec::len), Some(0), "{r:#}");
