@@ -287,6 +287,23 @@ impl Mission {
                     if self.cfg.bridge {
                         out.push(Command::StartBridge);
                     }
+                    // Face along the approach before the cut, as the rehearsal flew it: the
+                    // camera then sees the body view it was trained on from the first estimate
+                    // (no yaw turn in the first seconds without GPS).
+                    let p = &self.cfg.plan;
+                    let (start, end) = (p.approach_start, p.approach_end);
+                    let h = (end - start).xy();
+                    if h.norm() > 1.0 {
+                        self.yaw = h.y.atan2(h.x);
+                    }
+                    self.carrot = Some(Carrot {
+                        from: start,
+                        to: start,
+                        speed: 1.0,
+                        accel: 1.0,
+                        start_s: t_s,
+                        yaw: self.yaw,
+                    });
                     let until_s = t_s + self.cfg.settle_s;
                     self.enter(t_s, Stage::Settling { until_s });
                 }

@@ -184,6 +184,20 @@ fn the_whole_mission_records_trains_cuts_the_gps_and_lands_on_the_pad() {
     let land = at(Command::SetMode(MODE_LAND));
     assert!(arm < takeoff && takeoff < start && start < stop && stop <= train);
     assert!(train < bridge && bridge < cut && cut < land);
+    // The GPS is cut facing along the approach (the yaw of the approach's own targets).
+    let yaw_at = |t: f64| {
+        run.commands
+            .iter()
+            .rev()
+            .find(|(tc, c)| *tc <= t && matches!(c, Command::Target { .. }))
+            .map(|(_, c)| match c {
+                Command::Target { yaw_rad, .. } => *yaw_rad,
+                _ => unreachable!(),
+            })
+            .expect("a target before")
+    };
+    let approach_s = run.mission.times.approach_s.expect("approach");
+    assert_eq!(yaw_at(cut), yaw_at(approach_s + 1.0));
     // LAND only once still above the pad (ArduCopter lands from its stopping point).
     let (speed, off) = run.at_land.expect("LAND asked");
     assert!(speed <= 0.2 && off <= 0.3, "speed {speed} m/s, {off} m off");
