@@ -21,17 +21,19 @@ use crate::mission::{Command, Recording, Telemetry};
 use crate::session::{SessionInfo, SessionPaths};
 use crate::sitl::autopilot::sim_state::SimStateTruth;
 use crate::telemetry::TlogWriter;
+use mavlink::MessageData;
 
 /// Messages the mission asks the vehicle for (id, Hz) with MAV_CMD_SET_MESSAGE_INTERVAL.
 pub const STREAMS: [(u32, f32); 8] = [
-    (24, 5.0),  // GPS_RAW_INT
-    (33, 10.0), // GLOBAL_POSITION_INT
-    (30, 25.0), // ATTITUDE (the training's body-frame view)
-    (193, 2.0), // EKF_STATUS_REPORT
-    (245, 2.0), // EXTENDED_SYS_STATE
-    (2, 1.0),   // SYSTEM_TIME
-    (49, 0.5),  // GPS_GLOBAL_ORIGIN
-    (242, 0.5), // HOME_POSITION
+    (apm::GPS_RAW_INT_DATA::ID, 5.0),
+    (apm::GLOBAL_POSITION_INT_DATA::ID, 10.0),
+    // The training's body-frame view.
+    (apm::ATTITUDE_DATA::ID, 25.0),
+    (apm::EKF_STATUS_REPORT_DATA::ID, 2.0),
+    (apm::EXTENDED_SYS_STATE_DATA::ID, 2.0),
+    (apm::SYSTEM_TIME_DATA::ID, 1.0),
+    (apm::GPS_GLOBAL_ORIGIN_DATA::ID, 0.5),
+    (apm::HOME_POSITION_DATA::ID, 0.5),
 ];
 
 /// The GCS heartbeat the mission sends at 1 Hz.
