@@ -19,6 +19,7 @@
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
+use super::view_support::ViewSupport;
 use super::view_table::ViewTable;
 use crate::camera::PinholeCamera;
 use crate::regress::{Attitude, Observation};
@@ -127,6 +128,22 @@ impl RangeCue {
 pub struct CueSet {
     pub cues: Vec<RangeCue>,
     pub corr: [f64; 9],
+    /// Where the training saw the drone from and what a view it did not see costs in ln
+    /// range (body-view sets only; None in files written before it, or when held-out time
+    /// showed no such cost).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub view_support: Option<ViewSupport>,
+}
+
+impl CueSet {
+    /// Variance added to the fused ln range (ln(m)²) on ray `r` for a body view the training
+    /// saw rarely or never: a common error of all the size cues.
+    pub(super) fn view_var(&self, r: &Ray) -> f64 {
+        match (&self.view_support, &r.body) {
+            (Some(s), Some(b)) => s.var_at(b),
+            _ => 0.0,
+        }
+    }
 }
 
 /// A pixel's viewing ray and the cue values of a unit sphere at unit range along it.
@@ -207,6 +224,10 @@ pub(super) fn fit_cue_set(
     let mut cues = Vec::new();
     // Standardised ln-range errors of each cue, per row (NaN where absent).
     let mut z = vec![[f64::NAN; 3]; obs.len()];
+    // Each cue's held-out ln-range error and its σ, per row (for the view support).
+    let mut held_err = vec![[0.0; 3]; obs.len()];
+    let mut held_sd = vec![[1e6; 3]; obs.len()];
+    let mut held = vec![[false; 3]; obs.len()];
     let bases: Vec<&[usize]> = if attitude {
         BASES.iter().chain(&ATTITUDE_BASES).copied().collect()
     } else {
@@ -252,7 +273,12 @@ pub(super) fn fit_cue_set(
         e2.iter_mut().for_each(|x| *x = x.min(cap));
         let noise = noise_model(&e2, &ms);
         for ((&i, &ei), &m) in idx.iter().zip(&e).zip(&ms) {
-            z[i][kind.slot()] = ei / (noise[0] + noise[1] / (m * m)).sqrt();
+            let sd = (noise[0] + noise[1] / (m * m)).sqrt();
+            z[i][kind.slot()] = ei / sd;
+            // est − truth = −e / p (see `cue_estimates`).
+            held_err[i][kind.slot()] = -ei / p;
+            held_sd[i][kind.slot()] = sd / p;
+            held[i][kind.slot()] = true;
         }
         cues.push(RangeCue {
             kind,
@@ -287,7 +313,27 @@ pub(super) fn fit_cue_set(
             corr[a * 3 + b] = 0.98 * sab / (saa * sbb).sqrt().max(1e-300);
         }
     }
-    Some(CueSet { cues, corr })
+    let view_support = if attitude {
+        let (mut views, mut err, mut var, mut fold) = (vec![], vec![], vec![], vec![]);
+        for (i, r) in rays.iter().enumerate() {
+            let Some(b) = r.body.filter(|_| held[i].iter().any(|&p| p)) else {
+                continue;
+            };
+            let f = fuse_detail(&held_err[i], &held_sd[i], &held[i], &corr);
+            views.push(b);
+            err.push(f.t);
+            var.push(f.plain_var);
+            fold.push(folds[i]);
+        }
+        ViewSupport::fit(&views, &err, &var, &fold, FOLDS)
+    } else {
+        None
+    };
+    Some(CueSet {
+        cues,
+        corr,
+        view_support,
+    })
 }
 
 /// Fit a cue's β with the basis among `bases` that predicts held-out time best, then the
@@ -474,9 +520,13 @@ pub(super) fn expected_ln_measure(
     // the unbiased size is exact to well below the noise.
     let ln_m = unbiased + cue.size_bias * kind.inverse_size(unbiased.exp());
     let m = ln_m.exp();
+    // An unseen view's range error is a size error of p times it in ln measurement.
+    let view = kind.exponent().powi(2) * set.view_var(r);
     Some((
         ln_m,
-        (cue.noise[0] + cue.noise[1] / (m * m)).max(0.0).sqrt(),
+        (cue.noise[0] + cue.noise[1] / (m * m) + view)
+            .max(0.0)
+            .sqrt(),
     ))
 }
 
@@ -650,6 +700,20 @@ mod tests {
     /// Area, width, height with σ 0.03, 0.06, 0.2 in ln range and mild correlation.
     const SD: [f64; 3] = [0.03, 0.06, 0.2];
     const CORR: [f64; 9] = [1.0, 0.3, 0.1, 0.3, 1.0, 0.1, 0.1, 0.1, 1.0];
+
+    #[test]
+    fn a_cue_set_written_before_the_view_support_loads_without_it() {
+        let json = r#"{"cues": [], "corr": [1, 0, 0, 0, 1, 0, 0, 0, 1]}"#;
+        let set: CueSet = serde_json::from_str(json).unwrap();
+        assert!(set.view_support.is_none());
+        let r = Ray {
+            dir: Vector3::x(),
+            base: [1.0; 3],
+            phi: [0.0; PHI],
+            body: Some(Vector3::x()),
+        };
+        assert_eq!(set.view_var(&r), 0.0);
+    }
 
     #[test]
     fn consistent_cues_are_fused_by_their_weights() {

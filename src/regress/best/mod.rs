@@ -21,6 +21,7 @@ use nalgebra::{Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 mod cues;
+mod view_support;
 mod view_table;
 
 pub use cues::{CueKind, CueSet, RangeCue, PHI};
@@ -400,6 +401,14 @@ impl BestModel {
         let (t_hat, var) = fuse(&est, &sd, &present, &set.corr);
         let sd_t = var.max(0.0).sqrt();
         let (range, range_sd) = self.range_posterior(&r.dir, t_hat, sd_t);
+        // The range's σ includes what the training's views cannot say (a common error of
+        // every size cue); the range itself and the residual trees' inputs are the fusion's.
+        let view = set.view_var(&r);
+        let range_sd = if view > 0.0 && sd_t > 0.0 {
+            range_sd * ((var + view) / var).sqrt()
+        } else {
+            range_sd
+        };
         let perp = range * self.bearing_sigma_rad;
         let sigma = r
             .dir
@@ -457,10 +466,11 @@ impl BestModel {
         let set = self.cue_set(o);
         let (est, sd, present) = cue_estimates(set, &r, o);
         let f = fuse_detail(&est, &sd, &present, &set.corr);
+        let view = set.view_var(&r);
         RangeCues {
             per_cue: [0, 1, 2].map(|k| present[k].then_some((est[k], sd[k]))),
-            fused: (f.t, f.var.max(0.0).sqrt()),
-            plain_sd: f.plain_var.max(0.0).sqrt(),
+            fused: (f.t, (f.var + view).max(0.0).sqrt()),
+            plain_sd: (f.plain_var + view).max(0.0).sqrt(),
             agreement: (f.chi2, f.dof),
         }
     }

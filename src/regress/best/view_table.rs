@@ -130,9 +130,31 @@ impl ViewTable {
         }
     }
 
+    /// Scale every cell's rows and residual sum by `k` (a table built from every k-th row
+    /// counts the rows it stands for).
+    pub fn scale_rows(&mut self, k: f64) {
+        for c in &mut self.cells {
+            c.rows *= k;
+            c.sum *= k;
+        }
+        self.index = OnceLock::new();
+    }
+
     /// Correction of ln(measurement) at body view `b` (unit vector): the kernel mean of the
     /// residuals seen from nearby views, shrunk by [`PRIOR_ROWS`].
     pub fn correction(&self, b: &Vector3<f64>) -> f64 {
+        let (num, den) = self.kernel_sums(b);
+        num / (PRIOR_ROWS + den)
+    }
+
+    /// Training rows seen from near body view `b` (unit vector), kernel-weighted: about the
+    /// number of rows within one bandwidth of it.
+    pub fn support(&self, b: &Vector3<f64>) -> f64 {
+        self.kernel_sums(b).1
+    }
+
+    /// Kernel-weighted sums of the residuals and of the rows around body view `b`.
+    fn kernel_sums(&self, b: &Vector3<f64>) -> (f64, f64) {
         let h = self.bandwidth_rad;
         let inv_h2 = 1.0 / (h * h);
         // exp((cos θ − 1)/h²) ≈ exp(−θ²/2h²), cut at θ = REACH·h: the chord is shorter than
@@ -158,7 +180,7 @@ impl ViewTable {
                 }
             }
         }
-        num / (PRIOR_ROWS + den)
+        (num, den)
     }
 }
 
