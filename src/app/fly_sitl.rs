@@ -203,7 +203,7 @@ async fn drive(ctx: &mut Ctx, until_bridge: bool) -> Result<()> {
                     ctx.execute(c).await?;
                 }
             }
-            _ = heartbeat.tick() => ctx.send(&io::gcs_heartbeat()).await?,
+            _ = heartbeat.tick() => ctx.send(&crate::link::heartbeat::gcs_heartbeat()).await?,
             ev = next_vision(&mut ctx.recorder) => {
                 let unix_s = ctx.clock.unix_us() as f64 * 1e-6;
                 match (ev, &mut ctx.recorder) {

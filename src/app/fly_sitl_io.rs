@@ -36,18 +36,6 @@ pub const STREAMS: [(u32, f32); 8] = [
     (apm::HOME_POSITION_DATA::ID, 0.5),
 ];
 
-/// The GCS heartbeat the mission sends at 1 Hz.
-pub fn gcs_heartbeat() -> MavMessage {
-    MavMessage::HEARTBEAT(apm::HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: apm::MavType::MAV_TYPE_GCS,
-        autopilot: apm::MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: apm::MavModeFlag::empty(),
-        system_status: apm::MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    })
-}
-
 fn command_long(target: (u8, u8), command: MavCmd, p: [f32; 7]) -> MavMessage {
     MavMessage::COMMAND_LONG(apm::COMMAND_LONG_DATA {
         param1: p[0],

@@ -14,14 +14,29 @@ pub const HEARTBEAT_PERIOD_US: u64 = 1_000_000;
 
 /// The companion heartbeat message.
 pub fn companion_heartbeat() -> MavMessage {
+    MavMessage::HEARTBEAT(companion_heartbeat_data())
+}
+
+/// A ground station's heartbeat (type MAV_TYPE_GCS, autopilot MAV_AUTOPILOT_INVALID, the
+/// rest as ours): what `fly-sitl` sends on the mission's link as the operator, and what tests
+/// put in front of the autopilot as a GCS (ArduPilot's GCS failsafe, FS_GCS_ENABLE, watches
+/// the heartbeats of system SYSID_MYGCS).
+pub fn gcs_heartbeat() -> MavMessage {
     MavMessage::HEARTBEAT(apm::HEARTBEAT_DATA {
+        mavtype: apm::MavType::MAV_TYPE_GCS,
+        ..companion_heartbeat_data()
+    })
+}
+
+fn companion_heartbeat_data() -> apm::HEARTBEAT_DATA {
+    apm::HEARTBEAT_DATA {
         custom_mode: 0,
         mavtype: apm::MavType::MAV_TYPE_ONBOARD_CONTROLLER,
         autopilot: apm::MavAutopilot::MAV_AUTOPILOT_INVALID,
         base_mode: apm::MavModeFlag::empty(),
         system_status: apm::MavState::MAV_STATE_ACTIVE,
         mavlink_version: 3,
-    })
+    }
 }
 
 /// When the next heartbeat is due. After a stall it sends one at once and continues from
@@ -77,6 +92,23 @@ mod tests {
         assert!(apm::HEARTBEAT_DATA::default()
             .base_mode
             .contains(apm::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED));
+    }
+
+    #[test]
+    fn the_gcs_heartbeat_differs_from_ours_only_in_its_type() {
+        let (MavMessage::HEARTBEAT(gcs), MavMessage::HEARTBEAT(ours)) =
+            (gcs_heartbeat(), companion_heartbeat())
+        else {
+            panic!()
+        };
+        assert_eq!(gcs.mavtype, apm::MavType::MAV_TYPE_GCS);
+        assert_eq!(
+            apm::HEARTBEAT_DATA {
+                mavtype: ours.mavtype,
+                ..gcs
+            },
+            ours
+        );
     }
 
     #[test]

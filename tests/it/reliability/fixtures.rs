@@ -148,18 +148,7 @@ pub fn write_flight_tlog(path: &Path, seconds: f64, with_gpi: bool, stamp: &dyn 
                     mavlink_version: 3,
                 }),
             );
-            put(
-                t_us + 100,
-                gcs,
-                MavMessage::HEARTBEAT(apm::HEARTBEAT_DATA {
-                    custom_mode: 0,
-                    mavtype: apm::MavType::MAV_TYPE_GCS,
-                    autopilot: apm::MavAutopilot::MAV_AUTOPILOT_INVALID,
-                    base_mode: apm::MavModeFlag::empty(),
-                    system_status: apm::MavState::MAV_STATE_ACTIVE,
-                    mavlink_version: 3,
-                }),
-            );
+            put(t_us + 100, gcs, groundcam::link::heartbeat::gcs_heartbeat());
         }
         let g = ned.geodetic(&position(t));
         let (lat, lon, alt) = (

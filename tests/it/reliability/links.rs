@@ -158,14 +158,7 @@ async fn a_ground_station_on_udpin_does_not_take_the_replies() {
                 component_id: 190,
                 sequence: seq,
             },
-            &MavMessage::HEARTBEAT(apm::HEARTBEAT_DATA {
-                custom_mode: 0,
-                mavtype: apm::MavType::MAV_TYPE_GCS,
-                autopilot: apm::MavAutopilot::MAV_AUTOPILOT_INVALID,
-                base_mode: apm::MavModeFlag::empty(),
-                system_status: apm::MavState::MAV_STATE_ACTIVE,
-                mavlink_version: 3,
-            }),
+            &groundcam::link::heartbeat::gcs_heartbeat(),
         );
         raw.raw_bytes().to_vec()
     };
