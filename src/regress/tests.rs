@@ -122,6 +122,51 @@ fn best_learns_a_view_dependent_shape_from_another_camera() {
 }
 
 #[test]
+fn a_view_the_training_did_not_see_widens_the_range_sigma_and_leaves_the_position() {
+    let spec = SynthSpec {
+        shape: DroneShape::Quad,
+        bbox: true,
+        attitude: true,
+        ..SynthSpec::paper(1500, 23, Noise::Pixel)
+    };
+    let (model, _) = train_and_score(RegressorKind::Best, &spec, 10);
+    let PointModel::Best(b) = &model.point else {
+        panic!("best")
+    };
+    let (test, _) = synthesise(&SynthSpec {
+        n: 20,
+        seed: 99,
+        ..spec.clone()
+    });
+    let o = test.observations()[0];
+    assert!(o.att.is_some());
+    // Without a support term (or with one that costs nothing) the prediction is the model's.
+    let mut plain = b.clone();
+    if let Some(set) = plain.attitude_cues.as_mut() {
+        set.view_support = None;
+    }
+    let (p0, s0) = plain.predict(&o);
+    // A support table with no rows: every view is unseen and costs τ² = 0.01 (10 % in ln
+    // range, far above the fused σ of a pixel-noise flight).
+    let mut widened = plain.clone();
+    widened
+        .attitude_cues
+        .as_mut()
+        .expect("attitude cue set fitted")
+        .view_support = Some(best::ViewSupport {
+        table: best::ViewTable::new(&[], &[], 3f64.to_radians()),
+        unseen_var: 0.01,
+    });
+    let (p1, s1) = widened.predict(&o);
+    assert_eq!(p0, p1, "the range itself is the fusion's");
+    let range = (p0 - b.camera.centre).norm();
+    assert!(
+        s1.norm() > s0.norm() + 0.05 * range,
+        "σ shape {s1:?} vs {s0:?} at {range:.1} m"
+    );
+}
+
+#[test]
 fn best_uses_the_vehicle_attitude_to_read_range_from_a_yawing_quad() {
     // A quad-like ellipsoid at a random yaw per frame: without its heading the area and box
     // say little about range; with the yaw its ATTITUDE would give, the body-view size factor

@@ -25,6 +25,8 @@ mod view_support;
 mod view_table;
 
 pub use cues::{CueKind, CueSet, RangeCue, PHI};
+pub use view_support::ViewSupport;
+pub use view_table::ViewTable;
 
 use cues::{cue_estimates, expected_ln_measure, fit_cue_set, fuse, fuse_detail, ray, Ray, FOLDS};
 
