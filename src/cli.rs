@@ -335,6 +335,19 @@ pub enum BenchKind {
     /// foliage, exposure steps), each flown with the bridge running, restarted after GNSS
     /// loss, and started over a hovering drone; a tuning half and a held-out half of seeds.
     Integrity(BenchIntegrityArgs),
+    /// `--align auto` on `collect` sessions (frames and telemetry on one clock, so the true
+    /// offset is known), searched around guesses 0-30 s off: the truth or a refusal.
+    Align(BenchAlignArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchAlignArgs {
+    /// Session folders written by `collect` (or by `sim`/`bench` under `collect/`).
+    #[arg(long = "session", value_name = "DIR", required = true)]
+    pub sessions: Vec<PathBuf>,
+    /// Also print each session's trials as JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Which seeds of the scene generator a bench flies.

@@ -1,6 +1,7 @@
 //! The binary's edge: runs each subcommand, reads and writes files, prints reports.
 //! Errors become `anyhow` here; [`exit_code`] maps them onto DESIGN.md §3's exit codes.
 
+pub mod bench_align;
 pub mod bench_bridge;
 pub mod bench_integrity;
 pub mod bench_regress;
@@ -102,6 +103,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             BenchKind::Vision(a) => bench_vision::run(&settings, a),
             BenchKind::Bridge(a) => bench_bridge::run(a, &settings),
             BenchKind::Integrity(a) => bench_integrity::run(a, &settings),
+            BenchKind::Align(a) => bench_align::run(&a.sessions, &settings, a.json),
         },
     }
 }

@@ -11,9 +11,9 @@ use crate::config::Settings;
 use crate::error::{Error, Result};
 use crate::features::{FeatureRow, FeatureTable};
 use crate::regress::model_file::ImageSize;
-use crate::telemetry::align::{estimate_offset, TrackPoint};
+use crate::telemetry::align::{estimate_offset, AlignError, AlignParams, Alignment, TrackPoint};
 use crate::telemetry::dataset::label_features;
-use crate::telemetry::labels::labels_from_tlog;
+use crate::telemetry::labels::{labels_from_tlog, LabelSettings, LabelTrack};
 use crate::vision::capture::{quiet_opencv_logging, FileOptions, FileSource};
 use crate::vision::{FrameSource, VisionPipeline};
 
@@ -72,6 +72,61 @@ pub fn first_record_s(tlog: &Path, system: u8) -> Result<f64> {
         .ok_or_else(|| Error::bad_input(tlog, format!("no record from system {system}")))
 }
 
+/// What separates the blob's centroid from the logged position, metres (1σ per axis): the
+/// silhouette's centroid moves with attitude and landing gear by about a quarter of a 1 m
+/// airframe's span.
+const CENTROID_OFFSET_SD_M: f64 = 0.25;
+
+/// `--align auto`: the offset (s, log UNIX time − video time) in `window` at which the
+/// tracked frames and the labels agree on one camera, or why none can be trusted.
+pub fn align_frames(
+    frames: &FeatureTable,
+    labels: &LabelTrack,
+    window: (f64, f64),
+    image: ImageSize,
+    settings: &LabelSettings,
+) -> std::result::Result<Alignment, AlignError> {
+    let track: Vec<TrackPoint> = frames
+        .rows
+        .iter()
+        .map(|r| TrackPoint {
+            t_s: r.t,
+            uv: nalgebra::Vector2::new(r.obs.u, r.obs.v),
+        })
+        .collect();
+    let lookup = |t: f64| labels.at((t * 1e6).round() as i64);
+    estimate_offset(
+        &track,
+        &lookup,
+        AlignParams {
+            search: window,
+            coarse_step_s: ALIGN_SCAN_STEP_S,
+            image: Some((image.width, image.height)),
+            label_sigma_m: settings.max_h_acc_m.hypot(CENTROID_OFFSET_SD_M),
+        },
+    )
+}
+
+/// Scan step of `--align auto`, seconds: at survey speed (8 m/s) the drone moves 2 m.
+const ALIGN_SCAN_STEP_S: f64 = 0.25;
+
+/// One line on how an alignment came out.
+pub fn describe_alignment(a: &Alignment) -> String {
+    format!(
+        "estimated ± {:.1} ms (1σ, frame errors correlated) from {} frames, {:.0} % within \
+         the noise, reprojection {:.2} px robust / {:.2} px RMS, track jitter {:.2} px{}",
+        a.sigma_s * 1e3,
+        a.frames,
+        100.0 * a.inlier_share,
+        a.robust_px,
+        a.rms_px,
+        a.track_noise_px,
+        a.runner_up
+            .map(|(o, s)| format!("; next best {o:.2} s with {:.0} %", 100.0 * s))
+            .unwrap_or_default()
+    )
+}
+
 /// Build the labelled training input.
 pub fn video_input(args: &TrainArgs, settings: &Settings) -> Result<TrainInput> {
     let video = args.video.as_ref().expect("clap: --video");
@@ -99,36 +154,20 @@ pub fn video_input(args: &TrainArgs, settings: &Settings) -> Result<TrainInput> 
                 .into(),
         )),
         (Some(_), _) => {
-            let track: Vec<TrackPoint> = frames
-                .rows
-                .iter()
-                .map(|r| TrackPoint {
-                    t_s: r.t,
-                    uv: nalgebra::Vector2::new(r.obs.u, r.obs.v),
-                })
-                .collect();
-            let lt = labels.track.labels();
-            let (first, last) = (
-                lt[0].t_us as f64 * 1e-6,
-                lt[lt.len() - 1].t_us as f64 * 1e-6,
-            );
-            let video_len = frames.rows.last().map(|r| r.t).unwrap_or(0.0);
             let window = match given {
                 Some(o) => (o - args.align_window, o + args.align_window),
-                None => (first - video_len, last),
+                None => {
+                    let lt = labels.track.labels();
+                    let video_len = frames.rows.last().map(|r| r.t).unwrap_or(0.0);
+                    (
+                        lt[0].t_us as f64 * 1e-6 - video_len,
+                        lt[lt.len() - 1].t_us as f64 * 1e-6,
+                    )
+                }
             };
-            let lookup = |t: f64| labels.track.at((t * 1e6).round() as i64);
-            let a = estimate_offset(&track, &lookup, window, 0.25)
+            let a = align_frames(&frames, &labels.track, window, image, &settings.labels)
                 .map_err(|e| Error::bad_input(video, format!("--align auto: {e}")))?;
-            (
-                a.offset_s,
-                format!(
-                    "estimated ± {:.1} ms (1σ) from {} frames, reprojection RMS {:.2} px",
-                    a.sigma_s * 1e3,
-                    a.frames,
-                    a.rms_px
-                ),
-            )
+            (a.offset_s, describe_alignment(&a))
         }
     };
     let (table, stats) = label_features(&frames, &labels.track, Some(&labels.attitude), offset);

@@ -184,6 +184,31 @@ fn align_auto_finds_the_offset_within_a_frame_and_the_model_is_accurate() {
     );
 }
 
+/// A search window that misses the true offset: whatever offset fits best inside it is
+/// wrong, so it must be refused (exit 2, one line naming the video), never used to label.
+#[test]
+fn an_alignment_window_without_the_true_offset_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let (video, tlog) = flight(dir.path());
+    let wrong = format!("{}", VIDEO_START_S + 12.0);
+    let model = dir.path().join("m.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_groundcam"))
+        .args(["train", "--video", video.to_str().unwrap()])
+        .args(["--tlog", tlog.to_str().unwrap(), "--video-start", &wrong])
+        .args(["--align", "auto", "--align-window", "4"])
+        .args(["--out", model.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("--align auto") && err.contains(video.to_str().unwrap()),
+        "{err}"
+    );
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(!model.exists());
+}
+
 #[test]
 fn a_video_without_a_tie_to_the_log_is_a_usage_error() {
     let dir = tempfile::tempdir().unwrap();
