@@ -94,8 +94,8 @@ pub enum AlignError {
     },
     #[error(
         "the {frames} frames that fit the best offset hold only {looks:.0} independent looks \
-         (their errors wander together; at least 30 are needed to trust a camera and a clock \
-         fitted to them): track the drone through more of the survey, or give --video-start"
+         (their errors wander together; a camera and a clock need at least 10, one per \
+         unknown): track the drone through more of the survey, or give --video-start"
     )]
     TooFewLooks { looks: f64, frames: usize },
     #[error(
@@ -387,10 +387,10 @@ fn offset_sigma(input: &TrialInput, best: &Trial, step: f64) -> f64 {
     (2.0 * s2 / curv * best.tau_frames).sqrt()
 }
 
-/// Fewest independent looks an accepted offset rests on: three per unknown (the camera's
-/// nine and the offset). Fewer, and a camera fits a short or slowly wandering stretch of
-/// track at several offsets equally well.
-const MIN_LOOKS: f64 = 3.0 * (SQUARE_CAMERA_DOF + 1) as f64;
+/// Fewest independent looks an accepted offset rests on: one per unknown (the camera's nine
+/// and the offset), the least that determines them. Fewer, and a camera fits a short or
+/// slowly wandering stretch of track at several offsets equally well.
+const MIN_LOOKS: f64 = (SQUARE_CAMERA_DOF + 1) as f64;
 /// Degrees of freedom of the square-pixel camera: focal length, principal point, rotation,
 /// centre.
 const SQUARE_CAMERA_DOF: usize = 9;
