@@ -33,6 +33,8 @@ const MIN_IN_FRONT: f64 = 0.95;
 pub struct Trial {
     /// Log time − video time, seconds.
     pub offset_s: f64,
+    /// The fitted camera.
+    pub camera: PinholeCamera,
     /// Labelled frames the fit used.
     pub n: usize,
     /// Robust (median-radius) reprojection σ, pixels.
@@ -69,12 +71,15 @@ pub struct TrialInput<'a> {
 }
 
 /// How the camera of a trial is fitted.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum CameraKind {
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CameraKind<'a> {
     /// The general projection matrix with `lm` Levenberg–Marquardt iterations (the scan).
     General { lm: usize },
     /// That matrix refined to square pixels and no skew (the verdict).
     SquarePixels,
+    /// A square-pixel camera refined from this one (a neighbouring offset's: the camera does
+    /// not depend on the clock, so it is a close start and the fit converges in a few steps).
+    SquareFrom(&'a PinholeCamera),
 }
 
 /// Fit one camera at `offset_s`; `None` when fewer than `min_frames` frames get a label or no
@@ -82,7 +87,7 @@ pub enum CameraKind {
 pub fn trial(
     input: &TrialInput,
     offset_s: f64,
-    kind: CameraKind,
+    kind: CameraKind<'_>,
     min_frames: usize,
 ) -> Option<Trial> {
     let mut uv = Vec::with_capacity(input.track.len());
@@ -97,20 +102,23 @@ pub fn trial(
         return None;
     }
     let (w, h) = input.image.unwrap_or((0, 0));
-    let lm = match kind {
-        CameraKind::General { lm } => lm,
-        CameraKind::SquarePixels => LM_BEFORE_SQUARE,
+    let square_from = |start: &PinholeCamera| {
+        let keep = agreeing(start, &uv, &xyz, TRIM_SIGMAS);
+        let (kuv, kxyz): (Vec<_>, Vec<_>) = keep.iter().map(|&i| (uv[i], xyz[i])).unzip();
+        super::physical::fit_square_pixels(start, &kuv, &kxyz)
     };
-    let general = trimmed_fit(&uv, &xyz, (w, h), lm, min_frames)?;
     let cam = match kind {
-        CameraKind::General { .. } => general,
-        CameraKind::SquarePixels => {
-            let keep = agreeing(&general, &uv, &xyz, TRIM_SIGMAS);
-            let (kuv, kxyz): (Vec<_>, Vec<_>) = keep.iter().map(|&i| (uv[i], xyz[i])).unzip();
-            super::physical::fit_square_pixels(&general, &kuv, &kxyz)
-        }
+        CameraKind::General { lm } => trimmed_fit(&uv, &xyz, (w, h), lm, min_frames)?,
+        CameraKind::SquarePixels => square_from(&trimmed_fit(
+            &uv,
+            &xyz,
+            (w, h),
+            LM_BEFORE_SQUARE,
+            min_frames,
+        )?),
+        CameraKind::SquareFrom(start) => square_from(start),
     };
-    Some(judge(input, &cam, &uv, &xyz, offset_s))
+    Some(judge(input, cam, &uv, &xyz, offset_s))
 }
 
 /// The general camera refitted on the frames within [`TRIM_SIGMAS`] robust σ of the last
@@ -127,7 +135,8 @@ fn trimmed_fit(
     let mut cam = calibrate_with(uv, xyz, w, h, lm).ok()?.camera;
     for _ in 0..TRIM_ROUNDS {
         let keep = agreeing(&cam, uv, xyz, TRIM_SIGMAS);
-        if keep.len() < min_frames || keep.len() == uv.len() {
+        // A Gaussian spreads 1 % of frames beyond 3 σ; a refit for so few changes nothing.
+        if keep.len() < min_frames || keep.len() as f64 >= TRIM_KEEP_ALL * uv.len() as f64 {
             break;
         }
         let (kuv, kxyz): (Vec<_>, Vec<_>) = keep.iter().map(|&i| (uv[i], xyz[i])).unzip();
@@ -161,17 +170,20 @@ fn agreeing(
     (0..e.len()).filter(|&i| e[i] <= limit).collect()
 }
 
-/// Rounds and width (robust σ) of the trimmed refit.
+/// Rounds and width (robust σ) of the trimmed refit, and the share of agreeing frames at
+/// which it stops.
 const TRIM_ROUNDS: usize = 2;
 const TRIM_SIGMAS: f64 = 3.0;
+const TRIM_KEEP_ALL: f64 = 0.97;
 
 fn judge(
     input: &TrialInput,
-    cam: &PinholeCamera,
+    camera: PinholeCamera,
     uv: &[Vector2<f64>],
     xyz: &[Vector3<f64>],
     offset_s: f64,
 ) -> Trial {
+    let cam = &camera;
     let n = uv.len();
     let f = 0.5 * (cam.fx() + cam.fy());
     let mut radii = Vec::with_capacity(n);
@@ -212,6 +224,7 @@ fn judge(
     let unphysical = physical(cam, input.image, in_front as f64 / n as f64).err();
     Trial {
         offset_s,
+        camera,
         n,
         // For a 2-D Gaussian the median radius is 1.1774 σ.
         robust_px: radii[n / 2] / 1.1774,

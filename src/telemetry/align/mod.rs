@@ -135,6 +135,8 @@ pub struct AlignParams {
 
 const MIN_FRAMES: usize = 50;
 const MAX_FRAMES: usize = 1500;
+/// Frames of the scan.
+const SCAN_FRAMES: usize = 500;
 /// A candidate offset must label at least this share of the frames the best-overlapping
 /// offset labels.
 const MIN_OVERLAP_SHARE: f64 = 0.5;
@@ -190,12 +192,23 @@ pub fn estimate_offset(
         params.search.0.max(params.search.1),
     );
     let step = params.coarse_step_s;
-    let candidates = scan(&input, lo, hi, step).ok_or(AlignError::NoOverlap(lo, hi))?;
+    // The scan only has to find the basins: a third of the frames do.
+    let sparse: Vec<TrackPoint> = thin
+        .iter()
+        .step_by(thin.len().div_ceil(SCAN_FRAMES))
+        .copied()
+        .collect();
+    let scan_input = TrialInput {
+        track: &sparse,
+        ..input
+    };
+    let candidates = scan(&scan_input, lo, hi, step).ok_or(AlignError::NoOverlap(lo, hi))?;
 
     let mut refined: Vec<Trial> = candidates
         .iter()
         .filter_map(|&c| {
-            let off = refine(&input, GENERAL, c - step, c + step, 5e-4);
+            // To 5 ms: the square-pixel walk below places the winner finer.
+            let off = refine(&input, GENERAL, c - step, c + step, 5e-3);
             trial(&input, off, CameraKind::SquarePixels, MIN_FRAMES)
         })
         .collect();
@@ -213,14 +226,16 @@ pub fn estimate_offset(
     // square-pixel camera, which does not, places it.
     // It may lie beyond the bracket: walk downhill until the minimum is inside it.
     for _ in 0..MAX_WALKS {
+        let start = best.camera.clone();
+        let from = CameraKind::SquareFrom(&start);
         let off = refine(
             &input,
-            SQUARE,
+            from,
             best.offset_s - step,
             best.offset_s + step,
             2e-3,
         );
-        match trial(&input, off, SQUARE, MIN_FRAMES) {
+        match trial(&input, off, from, MIN_FRAMES) {
             Some(t) if t.truncated_z2 < best.truncated_z2 => {
                 let at_edge = (t.offset_s - best.offset_s).abs() > 0.9 * step;
                 best = t;
@@ -336,7 +351,7 @@ fn scan(input: &TrialInput, lo: f64, hi: f64, step: f64) -> Option<Vec<f64>> {
 
 /// Golden-section search of the truncated residual under cameras of `kind` in [a, b], to
 /// `tol_s`.
-fn refine(input: &TrialInput, kind: CameraKind, mut a: f64, mut b: f64, tol_s: f64) -> f64 {
+fn refine(input: &TrialInput, kind: CameraKind<'_>, mut a: f64, mut b: f64, tol_s: f64) -> f64 {
     let f = |off: f64| {
         trial(input, off, kind, MIN_FRAMES)
             .map(|t| t.truncated_z2)
@@ -372,7 +387,7 @@ fn refine(input: &TrialInput, kind: CameraKind, mut a: f64, mut b: f64, tol_s: f
 fn offset_sigma(input: &TrialInput, best: &Trial, step: f64) -> f64 {
     let h = (step / 4.0).max(0.01);
     let sum = |t: &Trial| t.truncated_z2 * t.n as f64;
-    let at = |off: f64| trial(input, off, SQUARE, MIN_FRAMES);
+    let at = |off: f64| trial(input, off, CameraKind::SquareFrom(&best.camera), MIN_FRAMES);
     let (Some(m), Some(p)) = (at(best.offset_s - h), at(best.offset_s + h)) else {
         return f64::INFINITY;
     };
@@ -401,4 +416,3 @@ const MAX_SIGMA_S: f64 = 0.020;
 /// Bracket moves of the square-pixel refinement (each one step).
 const MAX_WALKS: usize = 12;
 const GENERAL: CameraKind = CameraKind::General { lm: LM_REFINE };
-const SQUARE: CameraKind = CameraKind::SquarePixels;
