@@ -338,6 +338,36 @@ pub enum BenchKind {
     /// `--align auto` on `collect` sessions (frames and telemetry on one clock, so the true
     /// offset is known), searched around guesses 0-30 s off: the truth or a refusal.
     Align(BenchAlignArgs),
+    /// The generalization targets on randomized sites (pads 20-120 m, image size and
+    /// airframe drawn per site): collection, training and a landing with GNSS lost on each,
+    /// its collection aligned from guesses 0-29 s off; a tuning and a held-out half of seeds,
+    /// a per-site table, the targets per range band, and a PNG of error against range.
+    Sites(BenchSitesArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchSitesArgs {
+    /// Number of sites (split evenly between the halves with --half both).
+    #[arg(long, default_value_t = 20)]
+    pub sites: usize,
+    /// Four sites (two per half): the development set.
+    #[arg(long)]
+    pub quick: bool,
+    /// Which half of the seeds.
+    #[arg(long, value_enum, default_value = "both")]
+    pub half: SceneHalf,
+    /// Run only every N-th site starting at the K-th (K/N, 1-based), to split a long run.
+    #[arg(long, value_name = "K/N", default_value = "1/1", value_parser = crate::app::bench_sites::parse_shard)]
+    pub shard: (usize, usize),
+    /// Sites flown at once (one core each).
+    #[arg(long, default_value_t = 2)]
+    pub jobs: usize,
+    /// Every site's outputs and the PNG go here.
+    #[arg(long, value_name = "DIR", default_value = "sim-out/bench-sites")]
+    pub out: PathBuf,
+    /// Also print the rows as JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

@@ -5,6 +5,8 @@ pub mod bench_align;
 pub mod bench_bridge;
 pub mod bench_integrity;
 pub mod bench_regress;
+pub mod bench_sites;
+mod bench_sites_plot;
 pub mod bench_vision;
 pub mod collect;
 pub mod detect;
@@ -104,6 +106,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             BenchKind::Bridge(a) => bench_bridge::run(a, &settings),
             BenchKind::Integrity(a) => bench_integrity::run(a, &settings),
             BenchKind::Align(a) => bench_align::run(&a.sessions, &settings, a.json),
+            BenchKind::Sites(a) => bench_sites::run(a, &settings),
         },
     }
 }

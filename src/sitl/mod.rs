@@ -66,6 +66,7 @@ pub mod responder;
 pub mod scenario;
 pub mod scenes;
 pub mod score;
+pub mod sites;
 pub mod trajectory;
 pub mod vehicle;
 pub mod world;
