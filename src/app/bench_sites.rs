@@ -295,12 +295,13 @@ fn print_row(r: &SiteRow) {
     );
 }
 
+/// Median (the mean of the middle two of an even count) and largest of the finite values.
 fn median_worst(mut v: Vec<f64>) -> (f64, f64) {
     v.retain(|x| x.is_finite());
     v.sort_by(f64::total_cmp);
     match v.len() {
         0 => (f64::NAN, f64::NAN),
-        n => (v[n / 2], v[n - 1]),
+        n => (0.5 * (v[(n - 1) / 2] + v[n / 2]), v[n - 1]),
     }
 }
 
@@ -369,5 +370,12 @@ mod tests {
         assert!(parse_shard("5/4").is_err());
         assert!(parse_shard("3").is_err());
         assert!(parse_shard("a/2").is_err());
+    }
+
+    #[test]
+    fn the_median_of_an_even_count_is_the_mean_of_the_middle_two() {
+        assert_eq!(median_worst(vec![7.0, 18.0]), (12.5, 18.0));
+        assert_eq!(median_worst(vec![3.0, f64::NAN, 1.0, 2.0]), (2.0, 3.0));
+        assert!(median_worst(vec![]).0.is_nan());
     }
 }
