@@ -64,7 +64,9 @@ pub struct SceneRow {
 const MAX_FIRST_AFTER_VISIBLE_S: f64 = 3.0;
 const MIN_COVERAGE: f64 = 0.95;
 
-fn pad_range(s: &crate::sitl::scenario::Scenario) -> f64 {
+/// Horizontal distance of the scenario's landing pad from its camera, metres (NaN without a
+/// landing).
+pub(crate) fn pad_range(s: &crate::sitl::scenario::Scenario) -> f64 {
     s.flight
         .segments
         .iter()
@@ -170,7 +172,48 @@ pub fn failures(r: &SceneRow) -> Vec<String> {
     f
 }
 
-fn seeds(half: SceneHalf, per_half: usize) -> Vec<(&'static str, u64)> {
+/// Run `work` on every job with `workers` threads (one core each), handing each result to
+/// `report` as it comes; the results in the order they finished, or the first error (the
+/// workers stop taking jobs after it).
+pub(crate) fn in_parallel<J: Send, R: Send>(
+    jobs: Vec<J>,
+    workers: usize,
+    work: impl Fn(J) -> crate::Result<R> + Sync,
+    report: impl Fn(&R) + Sync,
+) -> crate::Result<Vec<R>> {
+    let queue = Mutex::new(jobs.into_iter());
+    let rows = Mutex::new(Vec::new());
+    let error = Mutex::new(None);
+    std::thread::scope(|sc| {
+        for _ in 0..workers.max(1) {
+            sc.spawn(|| loop {
+                if error.lock().expect("error").is_some() {
+                    return;
+                }
+                let Some(job) = queue.lock().expect("queue").next() else {
+                    return;
+                };
+                match work(job) {
+                    Ok(r) => {
+                        report(&r);
+                        rows.lock().expect("rows").push(r);
+                    }
+                    Err(e) => {
+                        error.lock().expect("error").get_or_insert(e);
+                        return;
+                    }
+                }
+            });
+        }
+    });
+    match error.into_inner().expect("error") {
+        Some(e) => Err(e),
+        None => Ok(rows.into_inner().expect("rows")),
+    }
+}
+
+/// The first `per_half` seeds of each half asked for, with the half's name.
+pub(crate) fn seeds(half: SceneHalf, per_half: usize) -> Vec<(&'static str, u64)> {
     let mut out = Vec::new();
     if matches!(half, SceneHalf::Tuning | SceneHalf::Both) {
         out.extend(TUNING_SEEDS.take(per_half).map(|s| ("tuning", s)));
@@ -320,32 +363,12 @@ pub fn run(args: &BenchIntegrityArgs, settings: &Settings) -> anyhow::Result<()>
     );
     println!("half       seed variant  range   viol  maxerr  cover first  visib  bird   off  sent   hp95   vp95 refus | ekfh95 ekfv95 ekfmax rejct reset maxrst tmout  targets");
     println!("(hp95/vp95: what was sent; ekf*: the vehicle's own EKF3-model estimate in the outage, its gate rejections, position resets, posTimeouts + failsafes)");
-    let queue = Mutex::new(jobs.into_iter());
-    let rows = Mutex::new(Vec::new());
-    let error = Mutex::new(None);
-    std::thread::scope(|sc| {
-        for _ in 0..args.jobs.max(1) {
-            sc.spawn(|| loop {
-                let Some((h, seed, v)) = queue.lock().expect("queue").next() else {
-                    return;
-                };
-                match fly(settings, &dir, h, seed, v) {
-                    Ok(r) => {
-                        print_row(&r);
-                        rows.lock().expect("rows").push(r);
-                    }
-                    Err(e) => {
-                        error.lock().expect("error").get_or_insert(e);
-                        return;
-                    }
-                }
-            });
-        }
-    });
-    if let Some(e) = error.into_inner().expect("error") {
-        return Err(e.into());
-    }
-    let mut rows = rows.into_inner().expect("rows");
+    let mut rows = in_parallel(
+        jobs,
+        args.jobs,
+        |(h, seed, v)| fly(settings, &dir, h, seed, v),
+        print_row,
+    )?;
     rows.sort_by_key(|r| (r.half != "tuning", r.seed, r.variant.name()));
     println!();
     for half in ["tuning", "held-out"] {

@@ -7,17 +7,15 @@
 //! the horizontal error of every estimate against its range from the camera.
 
 use std::path::Path;
-use std::sync::Mutex;
 
 use serde::Serialize;
 
 use crate::app::bench_align::{check_session, AlignSummary};
+use crate::app::bench_integrity::{in_parallel, pad_range, seeds};
 use crate::app::sim::{simulate, LandingClock};
 use crate::cli::{BenchSitesArgs, SceneHalf};
 use crate::config::Settings;
 use crate::error::{Error, Result};
-use crate::sitl::flight::Segment;
-use crate::sitl::scenes::{HELD_OUT_SEEDS, TUNING_SEEDS};
 use crate::sitl::sites::{site, span_m};
 
 /// Pads at most this far from the camera are "near", metres (the band).
@@ -49,20 +47,6 @@ pub struct SiteRow {
     /// Every estimate's (range from the camera, horizontal error), metres.
     #[serde(skip)]
     pub errors_by_range: Vec<(f64, f64)>,
-}
-
-fn pad_range(s: &crate::sitl::scenario::Scenario) -> f64 {
-    s.flight
-        .segments
-        .iter()
-        .find_map(|seg| match seg {
-            Segment::Landing { pad_ned_m, .. } => {
-                let c = s.camera.position_ned_m;
-                Some((pad_ned_m[0] - c[0]).hypot(pad_ned_m[1] - c[1]))
-            }
-            _ => None,
-        })
-        .unwrap_or(f64::NAN)
 }
 
 /// Every estimate's (range from the camera, horizontal error), metres, and the ±1.96σ
@@ -187,17 +171,6 @@ fn fly(settings: &Settings, dir: &Path, half: &'static str, seed: u64) -> Result
     Ok(row)
 }
 
-fn seeds(half: SceneHalf, per_half: usize) -> Vec<(&'static str, u64)> {
-    let mut out = Vec::new();
-    if matches!(half, SceneHalf::Tuning | SceneHalf::Both) {
-        out.extend(TUNING_SEEDS.take(per_half).map(|s| ("tuning", s)));
-    }
-    if matches!(half, SceneHalf::HeldOut | SceneHalf::Both) {
-        out.extend(HELD_OUT_SEEDS.take(per_half).map(|s| ("held-out", s)));
-    }
-    out
-}
-
 /// `bench sites`.
 pub fn run(args: &BenchSitesArgs, settings: &Settings) -> anyhow::Result<()> {
     crate::vision::capture::quiet_opencv_logging();
@@ -220,32 +193,12 @@ pub fn run(args: &BenchSitesArgs, settings: &Settings) -> anyhow::Result<()> {
         args.jobs
     );
     println!("half       seed  range image     span gear   est  hp95  vp95 hp95%  σcov n/e/d      cover viol | align");
-    let queue = Mutex::new(jobs.into_iter());
-    let rows = Mutex::new(Vec::new());
-    let error = Mutex::new(None);
-    std::thread::scope(|sc| {
-        for _ in 0..args.jobs.max(1) {
-            sc.spawn(|| loop {
-                let Some((h, seed)) = queue.lock().expect("queue").next() else {
-                    return;
-                };
-                match fly(settings, &args.out, h, seed) {
-                    Ok(r) => {
-                        print_row(&r);
-                        rows.lock().expect("rows").push(r);
-                    }
-                    Err(e) => {
-                        *error.lock().expect("error") = Some(e);
-                        return;
-                    }
-                }
-            });
-        }
-    });
-    if let Some(e) = error.into_inner().expect("error") {
-        return Err(e.into());
-    }
-    let mut rows = rows.into_inner().expect("rows");
+    let mut rows = in_parallel(
+        jobs,
+        args.jobs,
+        |(h, seed)| fly(settings, &args.out, h, seed),
+        print_row,
+    )?;
     rows.sort_by_key(|r| (r.half != "tuning", r.seed));
     for half in ["tuning", "held-out"] {
         let rs: Vec<&SiteRow> = rows.iter().filter(|r| r.half == half).collect();
