@@ -9,6 +9,7 @@ pub mod best;
 pub mod gbdt;
 pub mod geometric;
 pub mod kernel;
+pub mod lm;
 pub mod lsboost;
 pub mod metrics;
 pub mod model_file;

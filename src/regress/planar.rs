@@ -11,6 +11,7 @@
 
 use nalgebra::{Matrix3, Rotation3, SMatrix, SVector, Vector2, Vector3};
 
+use super::lm::{minimise, reprojection, Loss};
 use crate::camera::PinholeCamera;
 
 type M9 = SMatrix<f64, 9, 9>;
@@ -176,17 +177,7 @@ fn refine(cam: PinholeCamera, uv: &[Vector2<f64>], xyz: &[Vector3<f64>]) -> Pinh
             height: cam.height,
         }
     };
-    let residuals = |c: &PinholeCamera| -> Vec<f64> {
-        uv.iter()
-            .zip(xyz)
-            .flat_map(|(q, x)| match c.project(x) {
-                Some(p) => [p.u - q.x, p.v - q.y],
-                None => [1e3, 1e3],
-            })
-            .collect()
-    };
-    let cost = |r: &[f64]| r.iter().map(|e| e * e).sum::<f64>();
-    let mut p = V7::from_column_slice(&[
+    let p = V7::from_column_slice(&[
         cam.fx().ln(),
         0.0,
         0.0,
@@ -195,66 +186,10 @@ fn refine(cam: PinholeCamera, uv: &[Vector2<f64>], xyz: &[Vector3<f64>]) -> Pinh
         cam.centre.y,
         cam.centre.z,
     ]);
-    let mut r = residuals(&build(&p));
-    let mut c0 = cost(&r);
-    let mut lambda = 1e-3;
     let steps = [1e-6, 1e-6, 1e-6, 1e-6, 1e-4, 1e-4, 1e-4];
-    for _ in 0..30 {
-        // Numeric Jacobian: seven parameters, a cheap projection each.
-        let cols: Vec<Vec<f64>> = (0..7)
-            .map(|j| {
-                let mut q = p;
-                q[j] += steps[j];
-                residuals(&build(&q))
-                    .iter()
-                    .zip(&r)
-                    .map(|(a, b)| (a - b) / steps[j])
-                    .collect()
-            })
-            .collect();
-        let mut jtj = SMatrix::<f64, 7, 7>::zeros();
-        let mut jtr = V7::zeros();
-        for i in 0..r.len() {
-            for a in 0..7 {
-                jtr[a] += cols[a][i] * r[i];
-                for b in a..7 {
-                    jtj[(a, b)] += cols[a][i] * cols[b][i];
-                }
-            }
-        }
-        for a in 0..7 {
-            for b in 0..a {
-                jtj[(a, b)] = jtj[(b, a)];
-            }
-        }
-        let mut improved = false;
-        for _ in 0..8 {
-            let mut m = jtj;
-            for d in 0..7 {
-                m[(d, d)] += lambda * jtj[(d, d)].max(1e-12);
-            }
-            let Some(step) = m.cholesky().map(|ch| ch.solve(&(-jtr))) else {
-                lambda *= 10.0;
-                continue;
-            };
-            let cand = p + step;
-            let rn = residuals(&build(&cand));
-            let cn = cost(&rn);
-            if cn < c0 {
-                let gain = (c0 - cn) / c0.max(1e-300);
-                p = cand;
-                r = rn;
-                c0 = cn;
-                lambda = (lambda / 3.0).max(1e-9);
-                improved = gain > 1e-10;
-                break;
-            }
-            lambda *= 10.0;
-        }
-        if !improved {
-            break;
-        }
-    }
+    let p = minimise(p, &steps, 30, Loss::Squares, &|p: &V7| {
+        reprojection(&build(p), uv, xyz)
+    });
     build(&p)
 }
 

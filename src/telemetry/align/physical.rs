@@ -7,9 +7,10 @@
 //! the slide stays in the residual. The principal point stays free (sensors are decentred,
 //! video is cropped), and is checked for plausibility by the caller.
 
-use nalgebra::{Matrix3, Rotation3, SMatrix, SVector, Vector2, Vector3};
+use nalgebra::{Matrix3, Rotation3, SVector, Vector2, Vector3};
 
 use crate::camera::PinholeCamera;
+use crate::regress::lm::{minimise, reprojection, Loss};
 
 type V9 = SVector<f64, 9>;
 
@@ -36,35 +37,8 @@ pub fn fit_square_pixels(
             height: start.height,
         }
     };
-    let residuals = |c: &PinholeCamera| -> Vec<f64> {
-        uv.iter()
-            .zip(xyz)
-            .flat_map(|(q, x)| match c.project(x) {
-                Some(p) => [p.u - q.x, p.v - q.y],
-                None => [1e3, 1e3],
-            })
-            .collect()
-    };
-    let huber_k = |r: &[f64]| -> f64 {
-        let mut m: Vec<f64> = r.chunks(2).map(|e| e[0].hypot(e[1])).collect();
-        m.sort_by(f64::total_cmp);
-        (HUBER_SIGMAS * m[m.len() / 2] / 1.1774).max(1e-6)
-    };
-    let weight = |e: f64, k: f64| if e <= k { 1.0 } else { k / e };
-    let cost = |r: &[f64], k: f64| -> f64 {
-        r.chunks(2)
-            .map(|e| {
-                let s = e[0].hypot(e[1]);
-                if s <= k {
-                    0.5 * s * s
-                } else {
-                    k * (s - 0.5 * k)
-                }
-            })
-            .sum()
-    };
     let f0 = 0.5 * (start.fx() + start.fy());
-    let mut p = V9::from_column_slice(&[
+    let p = V9::from_column_slice(&[
         f0.max(1.0).ln(),
         start.k[(0, 2)],
         start.k[(1, 2)],
@@ -87,65 +61,12 @@ pub fn fit_square_pixels(
         1e-5 * scale,
         1e-5 * scale,
     ];
-    let mut r = residuals(&build(&p));
-    let mut lambda = 1e-3;
-    for _ in 0..ITERATIONS {
-        let k = huber_k(&r);
-        let c0 = cost(&r, k);
-        // Numeric Jacobian: nine parameters, one cheap projection per frame each.
-        let cols: Vec<Vec<f64>> = (0..9)
-            .map(|j| {
-                let mut q = p;
-                q[j] += steps[j];
-                residuals(&build(&q))
-                    .iter()
-                    .zip(&r)
-                    .map(|(a, b)| (a - b) / steps[j])
-                    .collect()
-            })
-            .collect();
-        let mut jtj = SMatrix::<f64, 9, 9>::zeros();
-        let mut jtr = V9::zeros();
-        for i in 0..r.len() {
-            let w = weight(r[i - i % 2].hypot(r[i - i % 2 + 1]), k);
-            for a in 0..9 {
-                jtr[a] += w * cols[a][i] * r[i];
-                for b in a..9 {
-                    jtj[(a, b)] += w * cols[a][i] * cols[b][i];
-                }
-            }
-        }
-        for a in 0..9 {
-            for b in 0..a {
-                jtj[(a, b)] = jtj[(b, a)];
-            }
-        }
-        let mut improved = false;
-        for _ in 0..8 {
-            let mut m = jtj;
-            for d in 0..9 {
-                m[(d, d)] += lambda * jtj[(d, d)].max(1e-12);
-            }
-            let Some(step) = m.cholesky().map(|ch| ch.solve(&(-jtr))) else {
-                lambda *= 10.0;
-                continue;
-            };
-            let cand = p + step;
-            let rn = residuals(&build(&cand));
-            let cn = cost(&rn, k);
-            if cn < c0 {
-                improved = (c0 - cn) / c0.max(1e-300) > 1e-9;
-                p = cand;
-                r = rn;
-                lambda = (lambda / 3.0).max(1e-9);
-                break;
-            }
-            lambda *= 10.0;
-        }
-        if !improved {
-            break;
-        }
-    }
+    let loss = Loss::Huber {
+        sigmas: HUBER_SIGMAS,
+    };
+    let p = minimise(p, &steps, ITERATIONS, loss, &|p: &V9| {
+        reprojection(&build(p), uv, xyz)
+    });
     build(&p)
 }
 
