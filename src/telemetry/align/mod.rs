@@ -265,17 +265,22 @@ pub fn estimate_offset(
                 .unwrap_or_default(),
         });
     }
-    if let Some(r) = &runner_up {
-        let passes = r.unphysical.is_none() && r.inlier_share >= MIN_INLIER_SHARE;
-        if passes && r.truncated_z2 < AMBIGUITY_COST_RATIO * best.truncated_z2 {
-            return Err(AlignError::Ambiguous {
-                best_s: best.offset_s,
-                best: 100.0 * best.inlier_share,
-                other_s: r.offset_s,
-                other: 100.0 * r.inlier_share,
-                half_gap: (0.5 * (r.offset_s - best.offset_s).abs()).max(step),
-            });
-        }
+    // Every other minimum, not only the next best: one that fails the test may hide one
+    // behind it that passes.
+    let rival = refined.iter().find(|r| {
+        (r.offset_s - best.offset_s).abs() > step
+            && r.unphysical.is_none()
+            && r.inlier_share >= MIN_INLIER_SHARE
+            && r.truncated_z2 < AMBIGUITY_COST_RATIO * best.truncated_z2
+    });
+    if let Some(r) = rival {
+        return Err(AlignError::Ambiguous {
+            best_s: best.offset_s,
+            best: 100.0 * best.inlier_share,
+            other_s: r.offset_s,
+            other: 100.0 * r.inlier_share,
+            half_gap: (0.5 * (r.offset_s - best.offset_s).abs()).max(step),
+        });
     }
     let looks = best.n as f64 / best.tau_frames;
     if looks < MIN_LOOKS {
