@@ -477,9 +477,9 @@ const CONSENSUS_DRAWS: usize = 400;
 /// the tree line or a ghost that the tracker kept wanders by a few pixels as its
 /// segmentation changes. Only flight straight along the viewing ray keeps the pixel, and
 /// those rows are only left out of the draws, not of the fit.
-const STUCK_AFTER_S: f64 = 2.0;
+pub(crate) const STUCK_AFTER_S: f64 = 2.0;
 const STUCK_LABEL_M: f64 = 6.0;
-const STUCK_PIXEL_PX: f64 = 8.0;
+pub(crate) const STUCK_PIXEL_PX: f64 = 8.0;
 
 /// Rows that are not stuck (see [`STUCK_AFTER_S`]); a row with no partner about that long
 /// before or after it counts as not stuck. Partners are searched by time, in any row order.

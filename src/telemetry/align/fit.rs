@@ -15,6 +15,8 @@ use nalgebra::{Vector2, Vector3};
 use super::TrackPoint;
 use crate::camera::PinholeCamera;
 use crate::regress::geometric::calibrate_with;
+// The training's stuck-row rule (`regress::geometric_inliers`), on pixels only.
+use crate::regress::{STUCK_AFTER_S, STUCK_PIXEL_PX};
 
 /// A frame is an inlier when its reprojection error is within this many of its expected σ
 /// (radius of a 2-D Gaussian: 3.03 σ holds 99 %).
@@ -349,10 +351,3 @@ pub fn moving(track: &[TrackPoint]) -> Vec<TrackPoint> {
         .map(|i| track[i])
         .collect()
 }
-
-/// A row is stuck when its pixel stays within [`STUCK_PIXEL_PX`] over this long either side,
-/// seconds. The values are the training's (`regress::geometric_inliers`): a drone 150 m away
-/// flying 6 m across an 800 px lens's view moves 32 px in that time, a crown wanders a few
-/// pixels as its segmentation changes.
-const STUCK_AFTER_S: f64 = 2.0;
-const STUCK_PIXEL_PX: f64 = 8.0;
