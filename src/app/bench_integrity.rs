@@ -212,6 +212,15 @@ pub(crate) fn in_parallel<J: Send, R: Send>(
     }
 }
 
+/// Write a generated scenario as `DIR/scenario.toml`: `groundcam sim --scenario
+/// DIR/scenario.toml` flies it again.
+pub(crate) fn write_scenario(dir: &Path, s: &crate::sitl::scenario::Scenario) -> crate::Result<()> {
+    let text =
+        toml::to_string(s).map_err(|e| Error::Runtime(format!("{} as TOML: {e}", s.name)))?;
+    let path = dir.join("scenario.toml");
+    std::fs::write(&path, text).map_err(|e| Error::io(&path, "write", e))
+}
+
 /// The first `per_half` seeds of each half asked for, with the half's name.
 pub(crate) fn seeds(half: SceneHalf, per_half: usize) -> Vec<(&'static str, u64)> {
     let mut out = Vec::new();
@@ -234,11 +243,7 @@ fn fly(
     let s = scene(seed, variant)?;
     let out = dir.join(&s.name);
     std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, "create", e))?;
-    // The scene as a file: `groundcam sim --scenario DIR/scenario.toml` flies it again.
-    let text =
-        toml::to_string(&s).map_err(|e| Error::Runtime(format!("scene {seed} as TOML: {e}")))?;
-    let path = out.join("scenario.toml");
-    std::fs::write(&path, text).map_err(|e| Error::io(&path, "write", e))?;
+    write_scenario(&out, &s)?;
     Ok(
         match simulate(
             &s,

@@ -11,7 +11,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use crate::app::bench_align::{check_session, AlignSummary};
-use crate::app::bench_integrity::{in_parallel, pad_range, seeds};
+use crate::app::bench_integrity::{in_parallel, pad_range, seeds, write_scenario};
 use crate::app::sim::{simulate, LandingClock};
 use crate::cli::{BenchSitesArgs, SceneHalf};
 use crate::config::Settings;
@@ -114,10 +114,7 @@ fn fly(settings: &Settings, dir: &Path, half: &'static str, seed: u64) -> Result
     let s = site(seed)?;
     let out = dir.join(&s.name);
     std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, "create", e))?;
-    let text =
-        toml::to_string(&s).map_err(|e| Error::Runtime(format!("site {seed} as TOML: {e}")))?;
-    let path = out.join("scenario.toml");
-    std::fs::write(&path, text).map_err(|e| Error::io(&path, "write", e))?;
+    write_scenario(&out, &s)?;
     let gear = s
         .drone
         .get("landing_gear")
