@@ -162,19 +162,22 @@ pub fn run(sessions: &[std::path::PathBuf], settings: &Settings, json: bool) -> 
         let s = check_session(dir, settings)?;
         println!("{}", dir.display());
         for t in &s.trials {
-            match (&t.refused, t.error_s, t.sigma_s) {
-                (Some(r), _, _) => println!("  guess {:+6.1} s: refused: {r}", t.guess_off_s),
-                (None, Some(e), Some(sd)) => println!(
+            match (t.refused.as_deref(), t.error_s) {
+                (None, Some(e)) => println!(
                     "  guess {:+6.1} s: error {:+7.1} ms, σ {:5.1} ms, {:.0} % inliers, {:.2} px, {:.0} looks{}",
                     t.guess_off_s,
                     e * 1e3,
-                    sd * 1e3,
+                    t.sigma_s.unwrap_or(f64::NAN) * 1e3,
                     100.0 * t.inlier_share.unwrap_or(0.0),
                     t.robust_px.unwrap_or(f64::NAN),
                     t.looks.unwrap_or(f64::NAN),
                     if e.abs() > MAX_ERROR_S { "  WRONG" } else { "" }
                 ),
-                _ => unreachable!("a trial is found or refused"),
+                (r, _) => println!(
+                    "  guess {:+6.1} s: refused: {}",
+                    t.guess_off_s,
+                    r.unwrap_or("-")
+                ),
             }
         }
         println!(
