@@ -127,20 +127,22 @@ impl PinholeCamera {
 
     /// A world point (site NED, m) in the camera frame (m).
     pub fn to_camera(&self, p: &Vector3<f64>) -> Vector3<f64> {
-        self.r * (p - self.centre)
+        let ([x, y, z], [cx, cy, cz]) = (p.data.0[0], self.centre.data.0[0]);
+        mat_vec(self.r.matrix(), &Vector3::new(x - cx, y - cy, z - cz))
     }
 
     /// Project a world point; `None` when it is behind the camera.
     pub fn project(&self, p: &Vector3<f64>) -> Option<Projection> {
         let c = self.to_camera(p);
-        if c.z <= 1e-9 {
+        let depth = c.data.0[0][2];
+        if depth <= 1e-9 {
             return None;
         }
-        let h = self.k * c;
+        let [hx, hy, hz] = mat_vec(&self.k, &c).data.0[0];
         Some(Projection {
-            u: h.x / h.z,
-            v: h.y / h.z,
-            depth: c.z,
+            u: hx / hz,
+            v: hy / hz,
+            depth,
         })
     }
 
@@ -262,8 +264,33 @@ pub struct Footprint {
     pub height: f64,
 }
 
+/// `m · x`, written out in nalgebra's own order of operations (so the result is the same to the
+/// last bit). The generic product is a chain of calls with per-element checks when this crate is
+/// built without optimisation (the tests), and projection is the inner loop of every camera fit:
+/// the time alignment's scan projects hundreds of millions of points.
+fn mat_vec(m: &Matrix3<f64>, x: &Vector3<f64>) -> Vector3<f64> {
+    let ([c0, c1, c2], [x, y, z]) = (m.data.0, x.data.0[0]);
+    Vector3::new(
+        c0[0] * x + c1[0] * y + c2[0] * z,
+        c0[1] * x + c1[1] * y + c2[1] * z,
+        c0[2] * x + c1[2] * y + c2[2] * z,
+    )
+}
+
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn the_written_out_product_is_nalgebras_to_the_last_bit() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for _ in 0..1000 {
+            let m = Matrix3::from_fn(|_, _| rng.gen_range(-1e3..1e3));
+            let x = Vector3::from_fn(|_, _| rng.gen_range(-1e3..1e3));
+            assert_eq!(mat_vec(&m, &x), m * x);
+        }
+    }
+
     use super::*;
 
     fn paper_camera() -> PinholeCamera {

@@ -9,13 +9,17 @@ use crate::camera::PinholeCamera;
 /// The residual pairs (u, v error, pixels) of `cam` on image points `uv` and positions `xyz`
 /// (site NED, m); a position behind the camera counts as 1000 px in each.
 pub fn reprojection(cam: &PinholeCamera, uv: &[Vector2<f64>], xyz: &[Vector3<f64>]) -> Vec<f64> {
-    uv.iter()
-        .zip(xyz)
-        .flat_map(|(q, x)| match cam.project(x) {
-            Some(p) => [p.u - q.x, p.v - q.y],
-            None => [1e3, 1e3],
-        })
-        .collect()
+    let mut r = Vec::with_capacity(2 * uv.len());
+    for (q, x) in uv.iter().zip(xyz) {
+        let [qu, qv] = q.data.0[0];
+        let (du, dv) = match cam.project(x) {
+            Some(p) => (p.u - qu, p.v - qv),
+            None => (1e3, 1e3),
+        };
+        r.push(du);
+        r.push(dv);
+    }
+    r
 }
 
 /// How the residuals are weighed. Residuals come in pairs (a frame's u and v error, pixels).
