@@ -20,6 +20,10 @@ use groundcam::sitl::vehicle::{run_offline, write_tlog};
 use groundcam::sitl::world::{Timing, World, WorldSource};
 use groundcam::telemetry::tlog::{read_file, TlogSlice};
 
+/// How long the replayed log runs before the video starts, s: time for the bridge to see the
+/// vehicle's heartbeat, a good fix and the EKF origin before the first frame.
+const LOG_LEAD_S: f64 = 3.0;
+
 fn records(path: &std::path::Path) -> usize {
     let data = read_file(path).unwrap();
     let mut it = TlogSlice::new(&data);
@@ -102,15 +106,23 @@ fn sim_short_then_replay_of_a_generated_log() {
     assert!(landing > 100, "{landing} records");
     assert!(out.join("collect/telemetry.tlog").exists());
 
-    // --- replay: the whole flight's telemetry as a tlog, the landing's video as a file ---
+    // --- replay: the flight's telemetry as a tlog, the landing's video as a file ---
+    // The log is what a ground station recorded from a few seconds before the video on: it
+    // starts in mid-flight (armed, fix good, no boot-time messages), as a field recording
+    // often does, and the replay is paced over that span, not over the whole flight.
     let world = Arc::new(World::new(&scenario).unwrap());
     let mut vehicle = SimAutopilot::from_scenario(&scenario).unwrap();
     let end_s = world.trajectory.duration_s();
-    let frames = run_offline(&mut vehicle, (end_s * 1e6) as u64);
-    let tlog = dir.path().join("flight.tlog");
-    write_tlog(&tlog, &frames, (scenario.start_unix_s * 1e6) as u64).unwrap();
     let outage = scenario.outages(&world.trajectory).unwrap()[0].clone();
     let begin_s = outage.start_s - 8.0;
+    let log_from_us = ((begin_s - LOG_LEAD_S).max(0.0) * 1e6) as u64;
+    let frames: Vec<_> = run_offline(&mut vehicle, (end_s * 1e6) as u64)
+        .into_iter()
+        .filter(|f| f.due_us >= log_from_us)
+        .collect();
+    let log_start_s = frames[0].due_us as f64 * 1e-6;
+    let tlog = dir.path().join("flight.tlog");
+    write_tlog(&tlog, &frames, (scenario.start_unix_s * 1e6) as u64).unwrap();
     let video = dir.path().join("landing.avi");
     let mut source = WorldSource::new(
         world.clone(),
@@ -123,17 +135,20 @@ fn sim_short_then_replay_of_a_generated_log() {
         tlog: tlog.clone(),
         video: video.clone(),
         model: out.join("model.json"),
-        // The video's first frame is begin_s into the log (frames on the 25 Hz grid).
-        video_start: VideoStart::Offset((begin_s * 25.0).ceil() / 25.0),
-        outages: vec![
-            GnssOutage::parse_window(&format!("{}:{}", outage.start_s, end_s + 5.0)).unwrap(),
-        ],
+        // The video's first frame is at begin_s of the flight (frames on the 25 Hz grid); the
+        // job's times count from the log's first record.
+        video_start: VideoStart::Offset((begin_s * 25.0).ceil() / 25.0 - log_start_s),
+        outages: vec![GnssOutage::parse_window(&format!(
+            "{}:{}",
+            outage.start_s - log_start_s,
+            end_s + 5.0 - log_start_s
+        ))
+        .unwrap()],
         speed: 1.0,
         record: Some(dir.path().join("replay-a.tlog")),
         system: None,
     };
-    // The two replays run side by side: each is paced by the log (the whole 37 s flight at
-    // speed 1) and idles most of the time; each has its own sockets and its own recording.
+    // The two replays run side by side: each is paced by the log (at speed 1) and idles most of the time; each has its own sockets and its own recording.
     let job_b = ReplayJob {
         tlog: job.tlog.clone(),
         video: job.video.clone(),
