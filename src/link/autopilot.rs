@@ -17,7 +17,7 @@
 //!   Unanswered requests are repeated with a doubling delay (autopilots forget message
 //!   intervals on reboot, and radios drop commands).
 
-use mavlink::MavHeader;
+use mavlink::{MavHeader, MessageData};
 
 use super::apm::{self, MavAutopilot, MavCmd, MavMessage, MavType};
 use super::gnss_monitor::GnssState;
@@ -29,8 +29,6 @@ use crate::config::AutoOr;
 
 /// Longest step back of `time_boot_ms` that is still taken as reordering, not a reboot, ms.
 const BOOT_TIME_TOLERANCE_MS: u32 = 500;
-/// EKF_STATUS_REPORT's message id (ArduPilot dialect).
-const EKF_STATUS_REPORT_ID: u32 = 193;
 /// Longest delay between repeated requests, µs.
 const MAX_RETRY_US: u64 = 30_000_000;
 
@@ -360,7 +358,7 @@ impl AutopilotTracker {
         };
         let px4 = target.autopilot == MavAutopilot::MAV_AUTOPILOT_PX4;
         for s in &mut self.streams {
-            if px4 && s.id == EKF_STATUS_REPORT_ID {
+            if px4 && s.id == apm::EKF_STATUS_REPORT_DATA::ID {
                 continue;
             }
             let elapsed = t_us.saturating_sub(s.window_start);

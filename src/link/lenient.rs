@@ -26,9 +26,9 @@
 //! Any other message with an unknown enum value is still refused, as before.
 
 use mavlink::error::ParserError;
-use mavlink::{MavlinkVersion, Message};
+use mavlink::{MavlinkVersion, Message, MessageData};
 
-use super::apm::MavMessage;
+use super::apm::{self, MavMessage};
 
 /// One enum field of a payload: where it is and what stands in for an unknown value.
 struct EnumField {
@@ -46,7 +46,7 @@ struct EnumField {
 
 const FIELDS: [EnumField; 10] = [
     EnumField {
-        msg_id: 24,
+        msg_id: apm::GPS_RAW_INT_DATA::ID,
         enum_type: "GpsFixType",
         field: "GPS_RAW_INT.fix_type",
         offset: 28,
@@ -54,7 +54,7 @@ const FIELDS: [EnumField; 10] = [
         stand_in: 3,
     },
     EnumField {
-        msg_id: 124,
+        msg_id: apm::GPS2_RAW_DATA::ID,
         enum_type: "GpsFixType",
         field: "GPS2_RAW.fix_type",
         offset: 32,
@@ -62,7 +62,7 @@ const FIELDS: [EnumField; 10] = [
         stand_in: 3,
     },
     EnumField {
-        msg_id: 0,
+        msg_id: apm::HEARTBEAT_DATA::ID,
         enum_type: "MavType",
         field: "HEARTBEAT.type",
         offset: 4,
@@ -70,7 +70,7 @@ const FIELDS: [EnumField; 10] = [
         stand_in: 0,
     },
     EnumField {
-        msg_id: 0,
+        msg_id: apm::HEARTBEAT_DATA::ID,
         enum_type: "MavAutopilot",
         field: "HEARTBEAT.autopilot",
         offset: 5,
@@ -78,7 +78,7 @@ const FIELDS: [EnumField; 10] = [
         stand_in: 0,
     },
     EnumField {
-        msg_id: 0,
+        msg_id: apm::HEARTBEAT_DATA::ID,
         enum_type: "MavState",
         field: "HEARTBEAT.system_status",
         offset: 7,
@@ -86,7 +86,7 @@ const FIELDS: [EnumField; 10] = [
         stand_in: 0,
     },
     EnumField {
-        msg_id: 77,
+        msg_id: apm::COMMAND_ACK_DATA::ID,
         enum_type: "MavCmd",
         field: "COMMAND_ACK.command",
         offset: 0,
@@ -94,7 +94,7 @@ const FIELDS: [EnumField; 10] = [
         stand_in: 31014,
     },
     EnumField {
-        msg_id: 77,
+        msg_id: apm::COMMAND_ACK_DATA::ID,
         enum_type: "MavResult",
         field: "COMMAND_ACK.result",
         offset: 2,
@@ -102,7 +102,7 @@ const FIELDS: [EnumField; 10] = [
         stand_in: 4,
     },
     EnumField {
-        msg_id: 76,
+        msg_id: apm::COMMAND_LONG_DATA::ID,
         enum_type: "MavCmd",
         field: "COMMAND_LONG.command",
         offset: 28,
@@ -110,7 +110,7 @@ const FIELDS: [EnumField; 10] = [
         stand_in: 31014,
     },
     EnumField {
-        msg_id: 75,
+        msg_id: apm::COMMAND_INT_DATA::ID,
         enum_type: "MavCmd",
         field: "COMMAND_INT.command",
         offset: 28,
@@ -118,7 +118,7 @@ const FIELDS: [EnumField; 10] = [
         stand_in: 31014,
     },
     EnumField {
-        msg_id: 253,
+        msg_id: apm::STATUSTEXT_DATA::ID,
         enum_type: "MavSeverity",
         field: "STATUSTEXT.severity",
         offset: 0,

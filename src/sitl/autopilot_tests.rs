@@ -432,7 +432,7 @@ fn reboot_restarts_boot_time_forgets_requests_and_resends_the_origin() {
     assert_eq!(att_after, 51, "4.5 s to 7.0 s inclusive at 20 Hz");
     let origins: Vec<u64> = frames
         .iter()
-        .filter(|f| f.message.message_id() == 49)
+        .filter(|f| f.message.message_id() == apm::GPS_GLOBAL_ORIGIN_DATA::ID)
         .map(|f| f.due_us)
         .collect();
     assert_eq!(origins, vec![4_500_000], "origin re-sent after boot");

@@ -20,14 +20,13 @@
 //!   `handle_param_request_read` sends nothing then either);
 //! - any other command: UNSUPPORTED.
 
-use mavlink::MavHeader;
+use mavlink::{MavHeader, MessageData};
 
 use crate::geo::Geodetic;
 use crate::link::apm::{self, MavCmd, MavMessage, MavResult};
 
 /// GPS_GLOBAL_ORIGIN's message id.
-pub const GPS_GLOBAL_ORIGIN_ID: u32 =
-    <crate::link::apm::GPS_GLOBAL_ORIGIN_DATA as mavlink::MessageData>::ID;
+pub const GPS_GLOBAL_ORIGIN_ID: u32 = apm::GPS_GLOBAL_ORIGIN_DATA::ID;
 
 /// A requested stream interval.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -262,10 +261,18 @@ mod tests {
             (1, 1)
         }
         fn can_emit(&self, id: u32) -> bool {
-            [0, 24, 30, 33, 49, 193].contains(&id)
+            [
+                apm::HEARTBEAT_DATA::ID,
+                apm::GPS_RAW_INT_DATA::ID,
+                apm::ATTITUDE_DATA::ID,
+                apm::GLOBAL_POSITION_INT_DATA::ID,
+                apm::GPS_GLOBAL_ORIGIN_DATA::ID,
+                apm::EKF_STATUS_REPORT_DATA::ID,
+            ]
+            .contains(&id)
         }
         fn interval_us(&self, id: u32) -> i32 {
-            if id == 30 {
+            if id == apm::ATTITUDE_DATA::ID {
                 50_000
             } else {
                 -1
@@ -325,7 +332,7 @@ mod tests {
         assert_eq!(
             r.effects,
             vec![Effect::SetInterval {
-                msg_id: 30,
+                msg_id: apm::ATTITUDE_DATA::ID,
                 interval: Interval::Every(40_000)
             }]
         );
@@ -338,7 +345,7 @@ mod tests {
             assert_eq!(
                 r.effects,
                 vec![Effect::SetInterval {
-                    msg_id: 24,
+                    msg_id: apm::GPS_RAW_INT_DATA::ID,
                     interval: want
                 }]
             );
