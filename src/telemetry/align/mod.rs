@@ -163,23 +163,7 @@ pub fn estimate_offset(
     labels: &dyn Fn(f64) -> Option<Vector3<f64>>,
     params: AlignParams,
 ) -> Result<Alignment, AlignError> {
-    if track.len() < MIN_FRAMES {
-        return Err(AlignError::TooFewFrames(track.len()));
-    }
-    let all = track.len();
-    let track = &fit::moving(track)[..];
-    if track.len() < MIN_FRAMES {
-        return Err(AlignError::TooStill {
-            moving: track.len(),
-            frames: all,
-        });
-    }
-    let noise = fit::track_noise_px(track)
-        .unwrap_or(FALLBACK_TRACK_NOISE_PX)
-        .max(MIN_TRACK_NOISE_PX);
-    // An evenly thinned track keeps each fit cheap and the scan affordable.
-    let stride = track.len().div_ceil(MAX_FRAMES);
-    let thin: Vec<TrackPoint> = track.iter().step_by(stride).copied().collect();
+    let (thin, noise) = usable_track(track)?;
     let input = TrialInput {
         track: &thin,
         labels,
@@ -203,39 +187,87 @@ pub fn estimate_offset(
         ..input
     };
     let candidates = scan(&scan_input, lo, hi, step).ok_or(AlignError::NoOverlap(lo, hi))?;
+    let refined = refine_minima(&input, &candidates, step);
+    let first = refined.first().ok_or(AlignError::NoOverlap(lo, hi))?;
+    let best = walk_downhill(&input, first.clone(), step);
+    let runner_up = refined
+        .iter()
+        .skip(1)
+        .find(|t| (t.offset_s - best.offset_s).abs() > step)
+        .cloned();
+    let looks = check_best(&best, &refined, noise, step)?;
+    let sigma_s = offset_sigma(&input, &best, step);
+    if !sigma_s.is_finite() || sigma_s > MAX_SIGMA_S {
+        return Err(AlignError::Unobservable(sigma_s));
+    }
+    Ok(Alignment {
+        offset_s: best.offset_s,
+        sigma_s,
+        rms_px: best.rms_px,
+        robust_px: best.robust_px,
+        track_noise_px: noise,
+        inlier_share: best.inlier_share,
+        frames: best.n,
+        looks,
+        runner_up: runner_up.map(|r| (r.offset_s, r.inlier_share)),
+    })
+}
 
+/// The moving frames of `track`, evenly thinned to at most [`MAX_FRAMES`] (each fit stays
+/// cheap and the scan affordable), and the track's measured jitter, pixels.
+fn usable_track(track: &[TrackPoint]) -> Result<(Vec<TrackPoint>, f64), AlignError> {
+    if track.len() < MIN_FRAMES {
+        return Err(AlignError::TooFewFrames(track.len()));
+    }
+    let all = track.len();
+    let track = &fit::moving(track)[..];
+    if track.len() < MIN_FRAMES {
+        return Err(AlignError::TooStill {
+            moving: track.len(),
+            frames: all,
+        });
+    }
+    let noise = fit::track_noise_px(track)
+        .unwrap_or(FALLBACK_TRACK_NOISE_PX)
+        .max(MIN_TRACK_NOISE_PX);
+    let stride = track.len().div_ceil(MAX_FRAMES);
+    Ok((track.iter().step_by(stride).copied().collect(), noise))
+}
+
+/// Each scan minimum refined under the general camera and judged under the square-pixel one:
+/// real cameras first, then the smallest truncated residual.
+fn refine_minima(input: &TrialInput, candidates: &[f64], step: f64) -> Vec<Trial> {
     let mut refined: Vec<Trial> = candidates
         .iter()
         .filter_map(|&c| {
-            // To 5 ms: the square-pixel walk below places the winner finer.
-            let off = refine(&input, GENERAL, c - step, c + step, 5e-3);
-            trial(&input, off, CameraKind::SquarePixels, MIN_FRAMES)
+            // To 5 ms: the square-pixel walk places the winner finer.
+            let off = refine(input, GENERAL, c - step, c + step, 5e-3);
+            trial(input, off, CameraKind::SquarePixels, MIN_FRAMES)
         })
         .collect();
-    // Real cameras first, then the smallest truncated residual.
     refined.sort_by(|a, b| {
         (a.unphysical.is_some(), a.truncated_z2)
             .partial_cmp(&(b.unphysical.is_some(), b.truncated_z2))
             .unwrap_or(std::cmp::Ordering::Equal)
     });
-    let mut best = refined
-        .first()
-        .ok_or(AlignError::NoOverlap(lo, hi))?
-        .clone();
-    // The general matrix leaves the minimum loose (it absorbs part of any slide); the
-    // square-pixel camera, which does not, places it.
-    // It may lie beyond the bracket: walk downhill until the minimum is inside it.
+    refined
+}
+
+/// The general matrix leaves the minimum loose (it absorbs part of any slide); the
+/// square-pixel camera, which does not, places it. It may lie beyond the bracket: walk
+/// downhill from `best` until the minimum is inside it.
+fn walk_downhill(input: &TrialInput, mut best: Trial, step: f64) -> Trial {
     for _ in 0..MAX_WALKS {
         let start = best.camera.clone();
         let from = CameraKind::SquareFrom(&start);
         let off = refine(
-            &input,
+            input,
             from,
             best.offset_s - step,
             best.offset_s + step,
             2e-3,
         );
-        match trial(&input, off, from, MIN_FRAMES) {
+        match trial(input, off, from, MIN_FRAMES) {
             Some(t) if t.truncated_z2 < best.truncated_z2 => {
                 let at_edge = (t.offset_s - best.offset_s).abs() > 0.9 * step;
                 best = t;
@@ -246,11 +278,12 @@ pub fn estimate_offset(
             _ => break,
         }
     }
-    let runner_up = refined
-        .iter()
-        .skip(1)
-        .find(|t| (t.offset_s - best.offset_s).abs() > step)
-        .cloned();
+    best
+}
+
+/// The refusals that look at the winner and its rivals: a poor or unphysical fit, another
+/// minimum as good, too few independent looks. Returns the number of looks.
+fn check_best(best: &Trial, refined: &[Trial], noise: f64, step: f64) -> Result<f64, AlignError> {
     if best.unphysical.is_some() || best.inlier_share < MIN_INLIER_SHARE {
         return Err(AlignError::PoorFit {
             offset_s: best.offset_s,
@@ -289,21 +322,7 @@ pub fn estimate_offset(
             frames: best.n,
         });
     }
-    let sigma_s = offset_sigma(&input, &best, step);
-    if !sigma_s.is_finite() || sigma_s > MAX_SIGMA_S {
-        return Err(AlignError::Unobservable(sigma_s));
-    }
-    Ok(Alignment {
-        offset_s: best.offset_s,
-        sigma_s,
-        rms_px: best.rms_px,
-        robust_px: best.robust_px,
-        track_noise_px: noise,
-        inlier_share: best.inlier_share,
-        frames: best.n,
-        looks,
-        runner_up: runner_up.map(|r| (r.offset_s, r.inlier_share)),
-    })
+    Ok(looks)
 }
 
 /// The scan: every local minimum of the truncated residual over the window, best first,
