@@ -139,24 +139,40 @@ pub fn calibrate_with(
     if middle < 1.0 {
         return Err(CalibrationError::NoMotion(middle));
     }
-    if thin < (0.05 * middle).max(0.5) {
+    let camera = if thin < (0.05 * middle).max(0.5) {
         // A flight (nearly) at one height: the general projection matrix is undetermined,
         // the square-pixel camera with a central principal point is not.
         if width == 0 || height == 0 {
             return Err(CalibrationError::Planar(thin));
         }
-        let camera = super::planar::calibrate_planar(uv, xyz, width, height)
-            .ok_or(CalibrationError::Planar(thin))?;
-        if xyz.iter().filter(|x| camera.to_camera(x).z > 0.0).count() * 2 < n {
-            return Err(CalibrationError::Behind);
-        }
-        let (rms_px, robust_sigma_px) = fit_quality(&camera, uv, xyz);
-        return Ok(CameraFit {
-            camera,
-            rms_px,
-            robust_sigma_px,
-        });
+        super::planar::calibrate_planar(uv, xyz, width, height)
+            .ok_or(CalibrationError::Planar(thin))?
+    } else {
+        general_camera(uv, xyz, width, height, lm_iterations)?
+    };
+    if xyz.iter().filter(|x| camera.to_camera(x).z > 0.0).count() * 2 < n {
+        return Err(CalibrationError::Behind);
     }
+    let (rms_px, robust_sigma_px) = fit_quality(&camera, uv, xyz);
+    Ok(CameraFit {
+        camera,
+        rms_px,
+        robust_sigma_px,
+    })
+}
+
+/// Image points and their positions, both Hartley-normalised (homogeneous positions).
+type NormalisedPairs = [(Vector2<f64>, Vector4<f64>)];
+
+/// The general camera (3×4 projection matrix): DLT, then `lm_iterations` of
+/// Levenberg–Marquardt, decomposed into K, R and C.
+fn general_camera(
+    uv: &[Vector2<f64>],
+    xyz: &[Vector3<f64>],
+    width: u32,
+    height: u32,
+    lm_iterations: usize,
+) -> Result<PinholeCamera, CalibrationError> {
     let norm = normaliser(uv, xyz);
     let pts: Vec<(Vector2<f64>, Vector4<f64>)> = uv
         .iter()
@@ -167,9 +183,15 @@ pub fn calibrate_with(
         })
         .collect();
 
+    let p = refine_dlt(&pts, dlt(&pts), lm_iterations);
+    decompose(&p, &norm, width, height)
+}
+
+/// The DLT's projection matrix (rows stacked, unit norm), normalised coordinates.
+fn dlt(pts: &NormalisedPairs) -> V12 {
     // DLT: the smallest eigenvector of AᵀA.
     let mut ata = M12::zeros();
-    for (p, x) in &pts {
+    for (p, x) in pts {
         let mut r1 = V12::zeros();
         let mut r2 = V12::zeros();
         for k in 0..4 {
@@ -182,8 +204,11 @@ pub fn calibrate_with(
     }
     let eig = ata.symmetric_eigen();
     let imin = eig.eigenvalues.imin();
-    let mut p: V12 = eig.eigenvectors.column(imin).into_owned();
+    eig.eigenvectors.column(imin).into_owned()
+}
 
+/// `p` refined by Levenberg–Marquardt on the reprojection error, at most `lm_iterations`.
+fn refine_dlt(pts: &NormalisedPairs, mut p: V12, lm_iterations: usize) -> V12 {
     // Levenberg–Marquardt on the reprojection error (normalised image units), Huber-weighted.
     let residuals = |p: &V12| -> Vec<Vector2<f64>> {
         pts.iter()
@@ -263,7 +288,16 @@ pub fn calibrate_with(
             break;
         }
     }
+    p
+}
 
+/// The camera of normalised projection matrix `p`, in pixels and site NED.
+fn decompose(
+    p: &V12,
+    norm: &Normaliser,
+    width: u32,
+    height: u32,
+) -> Result<PinholeCamera, CalibrationError> {
     // Back to pixels and site NED.
     let pn = Matrix3x4::from_row_slice(p.as_slice());
     // Finite, bounded pixels (the features reader checks them) always give an invertible
@@ -278,22 +312,12 @@ pub fn calibrate_with(
     let centre = -(m.try_inverse().ok_or(CalibrationError::Behind)? * pm.column(3));
     let (k, r) = rq(&m);
     let k = k / k[(2, 2)];
-    let camera = PinholeCamera {
+    Ok(PinholeCamera {
         k,
         r: Rotation3::from_matrix_unchecked(r),
         centre,
         width,
         height,
-    };
-    let in_front = xyz.iter().filter(|x| camera.to_camera(x).z > 0.0).count();
-    if in_front * 2 < n {
-        return Err(CalibrationError::Behind);
-    }
-    let (rms_px, robust_sigma_px) = fit_quality(&camera, uv, xyz);
-    Ok(CameraFit {
-        camera,
-        rms_px,
-        robust_sigma_px,
     })
 }
 
