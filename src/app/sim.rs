@@ -185,24 +185,7 @@ pub fn simulate(
 ) -> Result<SimReport> {
     std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, "create", e))?;
     let world = Arc::new(World::new(scenario)?);
-    let collect = scenario.phase_windows(&world.trajectory, Phase::Collect);
-    if collect.is_empty() {
-        return Err(Error::bad_input(
-            format!("<scenario {}>", scenario.name),
-            "no segment has phase = \"collect\": nothing to train on",
-        ));
-    }
-    let outages: Vec<(f64, f64)> = scenario
-        .outages(&world.trajectory)?
-        .iter()
-        .map(|o| (o.start_s, o.end_s))
-        .collect();
-    let first_outage = outages.first().copied().ok_or_else(|| {
-        Error::bad_input(
-            format!("<scenario {}>", scenario.name),
-            "no [[gnss_outage]]: the bridge would never send",
-        )
-    })?;
+    let (collect, outages, first_outage) = flight_windows(scenario, &world)?;
 
     // 1. Collection session and training.
     let session_dir = out_dir.join("collect");
@@ -255,6 +238,86 @@ pub fn simulate(
     let vehicle_estimate = score_vehicle(&vehicle.ekf_logs(), &outages, |t| {
         vehicle.truth(t).position_ned_m
     });
+    let LandingOutputs { raw, truth, plots } =
+        write_landing_outputs(scenario, &world, &landing, out_dir)?;
+    let rx_s: Vec<f64> = landing
+        .vision
+        .iter()
+        .map(|v| v.t_us as f64 * 1e-6)
+        .collect();
+    let tracking = (!landing.frame_log.is_empty())
+        .then(|| tracking_score(&landing.frames, &landing.frame_log, &rx_s, first_outage));
+    let report = SimReport {
+        scenario: scenario.name.clone(),
+        score: run,
+        vehicle_estimate,
+        metrics_unsmoothed: metrics(&raw, &truth, None),
+        bridge_latency_ms: LatencyPair {
+            p50: landing.bridge.latency.p50,
+            p99: landing.bridge.latency.p99,
+        },
+        processing_p50_ms: landing.bridge.processing.p50,
+        refused: landing.bridge.refusals,
+        tracking,
+        training: model.validation.clone(),
+        collection_frames: frames,
+        collection_tracked: tracked,
+        out_dir: out_dir.to_path_buf(),
+        plots,
+        interrupted: landing.interrupted,
+    };
+    let json = serde_json::to_string_pretty(&report).expect("report serialises");
+    let path = out_dir.join("metrics.json");
+    std::fs::write(&path, json + "\n").map_err(|e| Error::io(&path, "write", e))?;
+    Ok(report)
+}
+
+/// Spans of flight time, (start, end) s.
+type Windows = Vec<(f64, f64)>;
+
+/// The scenario's collection windows and GNSS outages (s of flight time), and the first
+/// outage; an error naming the scenario when it has no collection or no outage.
+fn flight_windows(scenario: &Scenario, world: &World) -> Result<(Windows, Windows, (f64, f64))> {
+    let collect = scenario.phase_windows(&world.trajectory, Phase::Collect);
+    if collect.is_empty() {
+        return Err(Error::bad_input(
+            format!("<scenario {}>", scenario.name),
+            "no segment has phase = \"collect\": nothing to train on",
+        ));
+    }
+    let outages: Vec<(f64, f64)> = scenario
+        .outages(&world.trajectory)?
+        .iter()
+        .map(|o| (o.start_s, o.end_s))
+        .collect();
+    let first_outage = outages.first().copied().ok_or_else(|| {
+        Error::bad_input(
+            format!("<scenario {}>", scenario.name),
+            "no [[gnss_outage]]: the bridge would never send",
+        )
+    })?;
+    Ok((collect, outages, first_outage))
+}
+
+/// What [`write_landing_outputs`] leaves for the report.
+struct LandingOutputs {
+    /// The regressor's positions (before the smoother) of every sent estimate, EKF NED, m.
+    raw: Vec<Vector3<f64>>,
+    /// The truth at each of them, EKF NED, m.
+    truth: Vec<Vector3<f64>>,
+    /// The plot files written.
+    plots: Vec<PathBuf>,
+}
+
+/// The landing's outputs a user reads: `frames.csv` (simulated time only), `estimates.csv`
+/// and the plots.
+fn write_landing_outputs(
+    scenario: &Scenario,
+    world: &World,
+    landing: &Landing,
+    out_dir: &Path,
+) -> Result<LandingOutputs> {
+    let vehicle = &landing.vehicle;
     let origin = vehicle.origin();
     let (mut raw, mut smooth, mut truth, mut t_s) = (vec![], vec![], vec![], vec![]);
     if let Some(o) = origin {
@@ -300,36 +363,7 @@ pub fn simulate(
             },
         )?
     };
-    let rx_s: Vec<f64> = landing
-        .vision
-        .iter()
-        .map(|v| v.t_us as f64 * 1e-6)
-        .collect();
-    let tracking = (!landing.frame_log.is_empty())
-        .then(|| tracking_score(&landing.frames, &landing.frame_log, &rx_s, first_outage));
-    let report = SimReport {
-        scenario: scenario.name.clone(),
-        score: run,
-        vehicle_estimate,
-        metrics_unsmoothed: metrics(&raw, &truth, None),
-        bridge_latency_ms: LatencyPair {
-            p50: landing.bridge.latency.p50,
-            p99: landing.bridge.latency.p99,
-        },
-        processing_p50_ms: landing.bridge.processing.p50,
-        refused: landing.bridge.refusals,
-        tracking,
-        training: model.validation.clone(),
-        collection_frames: frames,
-        collection_tracked: tracked,
-        out_dir: out_dir.to_path_buf(),
-        plots,
-        interrupted: landing.interrupted,
-    };
-    let json = serde_json::to_string_pretty(&report).expect("report serialises");
-    let path = out_dir.join("metrics.json");
-    std::fs::write(&path, json + "\n").map_err(|e| Error::io(&path, "write", e))?;
-    Ok(report)
+    Ok(LandingOutputs { raw, truth, plots })
 }
 
 /// Render the collection windows into a session folder: `telemetry.tlog` (the autopilot's
