@@ -23,6 +23,7 @@ use crate::integrity::RefusalCounts;
 use crate::link::operator::Notifier;
 use crate::link::vision_sender::SenderCounters;
 use crate::link::{AutopilotLink, GnssState, LinkStats, Session};
+use crate::tracking::TrackObservation;
 use crate::vision::SourceStats;
 
 /// Options of one bridge run.
@@ -78,12 +79,14 @@ pub async fn run_bridge<L: AutopilotLink>(
         stop.clone(),
         Some(prior.clone()),
     );
-    let mut core = BridgeCore::new(settings, estimator);
-    let mut notifier = Notifier::default();
-    let mut report = BridgeReport::default();
-    let mut latency_all: Vec<u64> = Vec::new();
-    let mut process_all: Vec<u64> = Vec::new();
-    let mut iv = Interval::default();
+    let mut run = Run {
+        core: BridgeCore::new(settings, estimator),
+        notifier: Notifier::default(),
+        report: BridgeReport::default(),
+        latency_all: Vec::new(),
+        process_all: Vec::new(),
+        iv: Interval::default(),
+    };
     let status_every =
         (opts.status_interval_s > 0.0).then(|| Duration::from_secs_f64(opts.status_interval_s));
     let mut ticker = tokio::time::interval(status_every.unwrap_or(Duration::from_secs(3600)));
@@ -98,69 +101,30 @@ pub async fn run_bridge<L: AutopilotLink>(
                 match ev {
                     VisionEvent::Opened(info) => {
                         tracing::info!("camera {}: {}x{} at {:?} fps", info.name, info.width, info.height, info.fps);
-                        if let Err(e) = core.check_source(info.width, info.height) {
+                        if let Err(e) = run.core.check_source(info.width, info.height) {
                             fatal = Some(e);
                             break;
                         }
                     }
                     VisionEvent::End { stats, error } => {
-                        report.source = stats;
-                        report.source_error = error;
+                        run.report.source = stats;
+                        run.report.source_error = error;
                         break;
                     }
                     VisionEvent::Frame { t_us, obs, process_us, .. } => {
-                        report.frames += 1;
-                        iv.frames += 1;
-                        iv.process_us.push(process_us as u64);
-                        process_all.push(process_us as u64);
-                        if obs.is_some() {
-                            report.tracked_frames += 1;
-                            iv.tracked += 1;
-                        }
-                        let view = session.view();
-                        let decided = core.on_frame(clock.monotonic_us(), t_us, obs.as_ref(), &view);
-                        session.set_estimate_ready(core.estimate_ready());
-                        let now = clock.monotonic_us();
-                        let mut extra: Vec<_> = core
-                            .take_events()
-                            .iter()
-                            .filter_map(|e| notifier.message(now, e))
-                            .collect();
-                        extra.extend(core.take_messages());
-                        for m in extra {
-                            // STATUSTEXT and the lost-track ODOMETRY: a failed write is only
-                            // counted, like an estimate's.
-                            if link.send(&m).await.is_err() {
-                                report.send_failures += 1;
-                            }
-                        }
-                        *prior.lock().expect("prior lock") = core.image_prior();
-                        let Some(out) = decided else { continue };
-                        match link.send(&out.message).await {
-                            Ok(w) => {
-                                let lat = w.t_us.saturating_sub(out.estimate.capture_us);
-                                latency_all.push(lat);
-                                iv.latency_us.push(lat);
-                                iv.sent += 1;
-                                if opts.keep_estimates {
-                                    report.estimates.push(SentEstimate {
-                                        written_us: w.t_us,
-                                        ..out.estimate
-                                    });
-                                }
-                            }
-                            Err(_) => report.send_failures += 1,
-                        }
+                        let frame = FrameIn { t_us, obs: obs.as_ref(), process_us: process_us as u64 };
+                        run.on_frame(frame, &link, session, &clock, &prior, opts.keep_estimates).await;
                     }
                 }
             }
             _ = ticker.tick(), if status_every.is_some() => {
                 let view = session.view();
+                let core = &run.core;
                 eprintln!(
                     "{}",
-                    status_line(opts.status_interval_s, &iv, core.current_track(), view.gnss, core.sender_counters().sent, &core.refusals(), &link.stats())
+                    status_line(opts.status_interval_s, &run.iv, core.current_track(), view.gnss, core.sender_counters().sent, &core.refusals(), &link.stats())
                 );
-                iv = Interval::default();
+                run.iv = Interval::default();
             }
             _ = &mut shutdown => break,
         }
@@ -175,13 +139,99 @@ pub async fn run_bridge<L: AutopilotLink>(
     if let Some(e) = fatal {
         return Err(e);
     }
-    report.sender = core.sender_counters();
-    report.refusals = core.refusals();
-    report.latency = LatencyMs::from_us(&latency_all);
-    report.processing = LatencyMs::from_us(&process_all);
-    report.link = Some(link.stats());
-    if matches!(session.view().gnss, GnssState::Unknown) && report.frames > 0 {
-        tracing::warn!("no autopilot heard on the link during the run");
+    Ok(run.finish(&link, session))
+}
+
+/// One camera frame as the run loop handles it.
+struct FrameIn<'a> {
+    /// Capture time, µs (the source's clock).
+    t_us: i64,
+    /// The primary track's measurement, if the drone is tracked.
+    obs: Option<&'a TrackObservation>,
+    /// Detection and tracking time of the frame, µs.
+    process_us: u64,
+}
+
+/// The run loop's state: the pure core and what the report and status lines count.
+struct Run {
+    core: BridgeCore,
+    notifier: Notifier,
+    report: BridgeReport,
+    latency_all: Vec<u64>,
+    process_all: Vec<u64>,
+    /// Counts since the last status line.
+    iv: Interval,
+}
+
+impl Run {
+    /// Count the frame, let the core decide, and write what it decided: operator messages
+    /// (STATUSTEXT, the lost-track ODOMETRY) first, then the estimate.
+    async fn on_frame<L: AutopilotLink>(
+        &mut self,
+        frame: FrameIn<'_>,
+        link: &L,
+        session: &Session,
+        clock: &SharedClock,
+        prior: &vision_thread::SharedPrior,
+        keep_estimates: bool,
+    ) {
+        self.report.frames += 1;
+        self.iv.frames += 1;
+        self.iv.process_us.push(frame.process_us);
+        self.process_all.push(frame.process_us);
+        if frame.obs.is_some() {
+            self.report.tracked_frames += 1;
+            self.iv.tracked += 1;
+        }
+        let view = session.view();
+        let decided = self
+            .core
+            .on_frame(clock.monotonic_us(), frame.t_us, frame.obs, &view);
+        session.set_estimate_ready(self.core.estimate_ready());
+        let now = clock.monotonic_us();
+        let mut extra: Vec<_> = self
+            .core
+            .take_events()
+            .iter()
+            .filter_map(|e| self.notifier.message(now, e))
+            .collect();
+        extra.extend(self.core.take_messages());
+        for m in extra {
+            // A failed write is only counted, like an estimate's.
+            if link.send(&m).await.is_err() {
+                self.report.send_failures += 1;
+            }
+        }
+        *prior.lock().expect("prior lock") = self.core.image_prior();
+        let Some(out) = decided else { return };
+        match link.send(&out.message).await {
+            Ok(w) => {
+                let lat = w.t_us.saturating_sub(out.estimate.capture_us);
+                self.latency_all.push(lat);
+                self.iv.latency_us.push(lat);
+                self.iv.sent += 1;
+                if keep_estimates {
+                    self.report.estimates.push(SentEstimate {
+                        written_us: w.t_us,
+                        ..out.estimate
+                    });
+                }
+            }
+            Err(_) => self.report.send_failures += 1,
+        }
     }
-    Ok(report)
+
+    /// The report, with the core's and the link's totals.
+    fn finish<L: AutopilotLink>(self, link: &L, session: &Session) -> BridgeReport {
+        let mut report = self.report;
+        report.sender = self.core.sender_counters();
+        report.refusals = self.core.refusals();
+        report.latency = LatencyMs::from_us(&self.latency_all);
+        report.processing = LatencyMs::from_us(&self.process_all);
+        report.link = Some(link.stats());
+        if matches!(session.view().gnss, GnssState::Unknown) && report.frames > 0 {
+            tracing::warn!("no autopilot heard on the link during the run");
+        }
+        report
+    }
 }
