@@ -130,74 +130,7 @@ fn fmt3(x: [f64; 3]) -> String {
 pub fn run(args: &BenchRegressArgs, settings: &Settings) -> anyhow::Result<()> {
     let n_train = args.train;
     let n_test = args.test;
-    let other_camera = Vector3::new(140.0, 40.0, -2.0);
-    let (lo, hi) = paper_bounds();
-    let ext = Vector3::new(10.0, 10.0, 3.0);
-    let scenarios = [
-        Scenario {
-            name: "paper/none",
-            spec: SynthSpec::paper(n_train, args.seed, Noise::None),
-            test_bounds: None,
-        },
-        Scenario {
-            name: "paper/pixel",
-            spec: SynthSpec::paper(n_train, args.seed, Noise::Pixel),
-            test_bounds: None,
-        },
-        Scenario {
-            name: "paper/realistic",
-            spec: SynthSpec::paper(n_train, args.seed, Noise::Realistic),
-            test_bounds: None,
-        },
-        Scenario {
-            name: "flat+other-camera/pixel",
-            spec: SynthSpec {
-                shape: DroneShape::Flat,
-                camera_at: other_camera,
-                ..SynthSpec::paper(n_train, args.seed, Noise::Pixel)
-            },
-            test_bounds: None,
-        },
-        Scenario {
-            name: "quad+other-camera/pixel",
-            spec: SynthSpec {
-                shape: DroneShape::Quad,
-                camera_at: other_camera,
-                ..SynthSpec::paper(n_train, args.seed, Noise::Pixel)
-            },
-            test_bounds: None,
-        },
-        Scenario {
-            name: "quad+bbox/pixel",
-            spec: SynthSpec {
-                shape: DroneShape::Quad,
-                camera_at: other_camera,
-                bbox: true,
-                ..SynthSpec::paper(n_train, args.seed, Noise::Pixel)
-            },
-            test_bounds: None,
-        },
-        Scenario {
-            // The same yawing quad with the yaw its ATTITUDE stream would give.
-            name: "quad+bbox+attitude/pixel",
-            spec: SynthSpec {
-                shape: DroneShape::Quad,
-                camera_at: other_camera,
-                bbox: true,
-                attitude: true,
-                ..SynthSpec::paper(n_train, args.seed, Noise::Pixel)
-            },
-            test_bounds: None,
-        },
-        Scenario {
-            name: "outside-box/pixel",
-            spec: SynthSpec::paper(n_train, args.seed, Noise::Pixel),
-            test_bounds: Some((
-                lo - ext,
-                Vector3::new(hi.x + ext.x, hi.y + ext.y, hi.z + 3.0),
-            )),
-        },
-    ];
+    let scenarios = scenarios(n_train, args.seed);
     let mut cases = Vec::new();
     let mut checks = Vec::new();
     let mut best_fit_s: f64 = 0.0;
@@ -231,92 +164,19 @@ pub fn run(args: &BenchRegressArgs, settings: &Settings) -> anyhow::Result<()> {
             &test,
             n_train,
         )?;
-        let ratio = [0, 1, 2].map(|k| lsb.mad[k] / best.mad[k]);
         // Speed targets hold for the slowest scenario, not the easiest.
         best_fit_s = best_fit_s.max(best.train_s);
         best_predict_us = best_predict_us.max(best.predict_us);
-        match sc.name {
-            "paper/none" => {
-                let rel = [0, 1, 2].map(|k| lsb.mad[k] / PAPER_LSBOOST_MAD[k] - 1.0);
-                checks.push(Check {
-                    target: "lsboost reproduces the paper's MAD 0.68/0.73/0.26 m within ±25 %".into(),
-                    measured: format!("{} m ({:+.0}/{:+.0}/{:+.0} %)", fmt3(lsb.mad), 100.0 * rel[0], 100.0 * rel[1], 100.0 * rel[2]),
-                    met: rel.iter().all(|r| r.abs() <= 0.25),
-                });
-                checks.push(Check {
-                    target: "best, noise none: MAD ≤ 0.02 m on every axis".into(),
-                    measured: format!("{} m", fmt3(best.mad)),
-                    met: best.mad.iter().all(|&m| m <= 0.02),
-                });
-                let (b10, _) = run_case(settings, sc.name, RegressorKind::Best, &train, &test, n_train / 10)?;
-                checks.push(Check {
-                    target: format!("best on {} rows beats lsboost on {} (noise none)", n_train / 10, n_train),
-                    measured: format!("{} vs {} m", fmt3(b10.mad), fmt3(lsb.mad)),
-                    met: (0..3).all(|k| b10.mad[k] < lsb.mad[k]),
-                });
-                cases.push(b10);
-            }
-            "paper/pixel" => {
-                checks.push(Check {
-                    target: "best, noise pixel: ≥ 2.5× lower MAD than lsboost on every axis".into(),
-                    measured: format!("{} vs {} m, ratio {:.2}/{:.2}/{:.2}", fmt3(best.mad), fmt3(lsb.mad), ratio[0], ratio[1], ratio[2]),
-                    met: ratio.iter().all(|&r| r >= 2.5),
-                });
-                let (b10, _) = run_case(settings, sc.name, RegressorKind::Best, &train, &test, n_train / 10)?;
-                checks.push(Check {
-                    target: format!("best on {} rows beats lsboost on {} (noise pixel)", n_train / 10, n_train),
-                    measured: format!("{} vs {} m", fmt3(b10.mad), fmt3(lsb.mad)),
-                    met: (0..3).all(|k| b10.mad[k] < lsb.mad[k]),
-                });
-                cases.push(b10);
-            }
-            "paper/realistic" => {
-                let (b1k, _) = run_case(settings, sc.name, RegressorKind::Best, &train, &test, 1000)?;
-                checks.push(Check {
-                    target: format!("best, noise realistic, trained on 1 000 rows: MAD ≤ lsboost's on {n_train}"),
-                    measured: format!("{} vs {} m", fmt3(b1k.mad), fmt3(lsb.mad)),
-                    met: (0..3).all(|k| b1k.mad[k] <= lsb.mad[k]),
-                });
-                let (l1k, _) = run_case(settings, sc.name, RegressorKind::Lsboost, &train, &test, 1000)?;
-                cases.push(b1k);
-                cases.push(l1k);
-            }
-            "flat+other-camera/pixel" => checks.push(Check {
-                target: "best keeps its advantage with a flat drone (area depends on view) seen from elsewhere".into(),
-                measured: format!("{} vs {} m, ratio {:.2}/{:.2}/{:.2}", fmt3(best.mad), fmt3(lsb.mad), ratio[0], ratio[1], ratio[2]),
-                met: ratio.iter().all(|&r| r >= 2.0),
-            }),
-            "quad+other-camera/pixel" => checks.push(Check {
-                target: "best beats lsboost with a yawing quad (area also depends on unseen yaw)".into(),
-                measured: format!("{} vs {} m, ratio {:.2}/{:.2}/{:.2}", fmt3(best.mad), fmt3(lsb.mad), ratio[0], ratio[1], ratio[2]),
-                met: ratio.iter().all(|&r| r > 1.0),
-            }),
-            "outside-box/pixel" => checks.push(Check {
-                target: "best behaves a little outside the training box (test box 10 m / 3 m larger)".into(),
-                measured: format!("{} vs lsboost {} m", fmt3(best.mad), fmt3(lsb.mad)),
-                met: (0..3).all(|k| best.mad[k] < lsb.mad[k]),
-            }),
-            _ => {}
-        }
-        for c in [&lsb, &best]
-            .into_iter()
-            .filter(|_| sc.test_bounds.is_none())
-        {
-            let cov = c.sigma_coverage;
-            checks.push(Check {
-                target: format!(
-                    "{} {}: 90–98 % of errors within ±1.96σ",
-                    sc.name, c.regressor
-                ),
-                measured: format!(
-                    "{:.1}/{:.1}/{:.1} %",
-                    100.0 * cov[0],
-                    100.0 * cov[1],
-                    100.0 * cov[2]
-                ),
-                met: cov.iter().all(|&x| (0.90..=0.98).contains(&x)),
-            });
-        }
+        scenario_checks(
+            settings,
+            sc,
+            (&train, &test),
+            n_train,
+            (&lsb, &best),
+            &mut checks,
+            &mut cases,
+        )?;
+        coverage_checks(sc, &lsb, &best, &mut checks);
         cases.push(lsb);
         cases.push(best);
     }
@@ -330,14 +190,190 @@ pub fn run(args: &BenchRegressArgs, settings: &Settings) -> anyhow::Result<()> {
         measured: format!("{best_predict_us:.2} µs"),
         met: best_predict_us <= 10.0,
     });
-    if args.json {
+    print_report(args.json, &cases, &checks)
+}
+
+/// The benchmark's scenarios: the paper's box at three noise levels, other drone shapes and
+/// camera places, and a test box larger than the training one.
+fn scenarios(n_train: usize, seed: u64) -> Vec<Scenario> {
+    let other_camera = Vector3::new(140.0, 40.0, -2.0);
+    let (lo, hi) = paper_bounds();
+    let ext = Vector3::new(10.0, 10.0, 3.0);
+    vec![
+        Scenario {
+            name: "paper/none",
+            spec: SynthSpec::paper(n_train, seed, Noise::None),
+            test_bounds: None,
+        },
+        Scenario {
+            name: "paper/pixel",
+            spec: SynthSpec::paper(n_train, seed, Noise::Pixel),
+            test_bounds: None,
+        },
+        Scenario {
+            name: "paper/realistic",
+            spec: SynthSpec::paper(n_train, seed, Noise::Realistic),
+            test_bounds: None,
+        },
+        Scenario {
+            name: "flat+other-camera/pixel",
+            spec: SynthSpec {
+                shape: DroneShape::Flat,
+                camera_at: other_camera,
+                ..SynthSpec::paper(n_train, seed, Noise::Pixel)
+            },
+            test_bounds: None,
+        },
+        Scenario {
+            name: "quad+other-camera/pixel",
+            spec: SynthSpec {
+                shape: DroneShape::Quad,
+                camera_at: other_camera,
+                ..SynthSpec::paper(n_train, seed, Noise::Pixel)
+            },
+            test_bounds: None,
+        },
+        Scenario {
+            name: "quad+bbox/pixel",
+            spec: SynthSpec {
+                shape: DroneShape::Quad,
+                camera_at: other_camera,
+                bbox: true,
+                ..SynthSpec::paper(n_train, seed, Noise::Pixel)
+            },
+            test_bounds: None,
+        },
+        Scenario {
+            // The same yawing quad with the yaw its ATTITUDE stream would give.
+            name: "quad+bbox+attitude/pixel",
+            spec: SynthSpec {
+                shape: DroneShape::Quad,
+                camera_at: other_camera,
+                bbox: true,
+                attitude: true,
+                ..SynthSpec::paper(n_train, seed, Noise::Pixel)
+            },
+            test_bounds: None,
+        },
+        Scenario {
+            name: "outside-box/pixel",
+            spec: SynthSpec::paper(n_train, seed, Noise::Pixel),
+            test_bounds: Some((
+                lo - ext,
+                Vector3::new(hi.x + ext.x, hi.y + ext.y, hi.z + 3.0),
+            )),
+        },
+    ]
+}
+
+/// The targets specific to scenario `sc`, given its lsboost and best cases (and the extra
+/// cases they train, pushed to `cases`).
+fn scenario_checks(
+    settings: &Settings,
+    sc: &Scenario,
+    (train, test): (&FeatureTable, &FeatureTable),
+    n_train: usize,
+    (lsb, best): (&Case, &Case),
+    checks: &mut Vec<Check>,
+    cases: &mut Vec<Case>,
+) -> anyhow::Result<()> {
+    let ratio = [0, 1, 2].map(|k| lsb.mad[k] / best.mad[k]);
+    match sc.name {
+        "paper/none" => {
+            let rel = [0, 1, 2].map(|k| lsb.mad[k] / PAPER_LSBOOST_MAD[k] - 1.0);
+            checks.push(Check {
+                target: "lsboost reproduces the paper's MAD 0.68/0.73/0.26 m within ±25 %".into(),
+                measured: format!("{} m ({:+.0}/{:+.0}/{:+.0} %)", fmt3(lsb.mad), 100.0 * rel[0], 100.0 * rel[1], 100.0 * rel[2]),
+                met: rel.iter().all(|r| r.abs() <= 0.25),
+            });
+            checks.push(Check {
+                target: "best, noise none: MAD ≤ 0.02 m on every axis".into(),
+                measured: format!("{} m", fmt3(best.mad)),
+                met: best.mad.iter().all(|&m| m <= 0.02),
+            });
+            let (b10, _) = run_case(settings, sc.name, RegressorKind::Best, train, test, n_train / 10)?;
+            checks.push(Check {
+                target: format!("best on {} rows beats lsboost on {} (noise none)", n_train / 10, n_train),
+                measured: format!("{} vs {} m", fmt3(b10.mad), fmt3(lsb.mad)),
+                met: (0..3).all(|k| b10.mad[k] < lsb.mad[k]),
+            });
+            cases.push(b10);
+        }
+        "paper/pixel" => {
+            checks.push(Check {
+                target: "best, noise pixel: ≥ 2.5× lower MAD than lsboost on every axis".into(),
+                measured: format!("{} vs {} m, ratio {:.2}/{:.2}/{:.2}", fmt3(best.mad), fmt3(lsb.mad), ratio[0], ratio[1], ratio[2]),
+                met: ratio.iter().all(|&r| r >= 2.5),
+            });
+            let (b10, _) = run_case(settings, sc.name, RegressorKind::Best, train, test, n_train / 10)?;
+            checks.push(Check {
+                target: format!("best on {} rows beats lsboost on {} (noise pixel)", n_train / 10, n_train),
+                measured: format!("{} vs {} m", fmt3(b10.mad), fmt3(lsb.mad)),
+                met: (0..3).all(|k| b10.mad[k] < lsb.mad[k]),
+            });
+            cases.push(b10);
+        }
+        "paper/realistic" => {
+            let (b1k, _) = run_case(settings, sc.name, RegressorKind::Best, train, test, 1000)?;
+            checks.push(Check {
+                target: format!("best, noise realistic, trained on 1 000 rows: MAD ≤ lsboost's on {n_train}"),
+                measured: format!("{} vs {} m", fmt3(b1k.mad), fmt3(lsb.mad)),
+                met: (0..3).all(|k| b1k.mad[k] <= lsb.mad[k]),
+            });
+            let (l1k, _) = run_case(settings, sc.name, RegressorKind::Lsboost, train, test, 1000)?;
+            cases.push(b1k);
+            cases.push(l1k);
+        }
+        "flat+other-camera/pixel" => checks.push(Check {
+            target: "best keeps its advantage with a flat drone (area depends on view) seen from elsewhere".into(),
+            measured: format!("{} vs {} m, ratio {:.2}/{:.2}/{:.2}", fmt3(best.mad), fmt3(lsb.mad), ratio[0], ratio[1], ratio[2]),
+            met: ratio.iter().all(|&r| r >= 2.0),
+        }),
+        "quad+other-camera/pixel" => checks.push(Check {
+            target: "best beats lsboost with a yawing quad (area also depends on unseen yaw)".into(),
+            measured: format!("{} vs {} m, ratio {:.2}/{:.2}/{:.2}", fmt3(best.mad), fmt3(lsb.mad), ratio[0], ratio[1], ratio[2]),
+            met: ratio.iter().all(|&r| r > 1.0),
+        }),
+        "outside-box/pixel" => checks.push(Check {
+            target: "best behaves a little outside the training box (test box 10 m / 3 m larger)".into(),
+            measured: format!("{} vs lsboost {} m", fmt3(best.mad), fmt3(lsb.mad)),
+            met: (0..3).all(|k| best.mad[k] < lsb.mad[k]),
+        }),
+        _ => {}
+    }
+    Ok(())
+}
+
+/// The σ-coverage target of both regressors (in-box scenarios only).
+fn coverage_checks(sc: &Scenario, lsb: &Case, best: &Case, checks: &mut Vec<Check>) {
+    for c in [lsb, best].into_iter().filter(|_| sc.test_bounds.is_none()) {
+        let cov = c.sigma_coverage;
+        checks.push(Check {
+            target: format!(
+                "{} {}: 90–98 % of errors within ±1.96σ",
+                sc.name, c.regressor
+            ),
+            measured: format!(
+                "{:.1}/{:.1}/{:.1} %",
+                100.0 * cov[0],
+                100.0 * cov[1],
+                100.0 * cov[2]
+            ),
+            met: cov.iter().all(|&x| (0.90..=0.98).contains(&x)),
+        });
+    }
+}
+
+/// Print the cases and checks, as JSON or as a table.
+fn print_report(json: bool, cases: &[Case], checks: &[Check]) -> anyhow::Result<()> {
+    if json {
         println!(
             "{}",
             serde_json::to_string_pretty(&serde_json::json!({"cases": cases, "checks": checks}))?
         );
     } else {
         println!("\n{:<6} {:<88} measured", "met", "target");
-        for c in &checks {
+        for c in checks {
             println!(
                 "{:<6} {:<88} {}",
                 if c.met { "yes" } else { "NO" },
