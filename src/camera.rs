@@ -8,6 +8,8 @@
 use nalgebra::{Matrix2, Matrix2x3, Matrix3, Matrix3x4, Rotation3, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::check::Check;
+
 /// A distortion-free pinhole camera.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PinholeCamera {
@@ -262,6 +264,33 @@ pub struct Footprint {
     pub width: f64,
     /// Bounding-box height, pixels.
     pub height: f64,
+}
+
+/// Image geometry of the ground camera.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CameraSettings {
+    /// Image width in pixels.
+    pub width: u32,
+    /// Image height in pixels.
+    pub height: u32,
+}
+
+impl Default for CameraSettings {
+    fn default() -> Self {
+        CameraSettings {
+            width: 1440,
+            height: 1080,
+        }
+    }
+}
+
+impl CameraSettings {
+    /// Range checks of the image size, naming `camera.width` / `camera.height`.
+    pub(crate) fn validate(&self, c: &Check) -> crate::error::Result<()> {
+        c.range("camera.width", self.width as f64, 16.0, 16384.0)?;
+        c.range("camera.height", self.height as f64, 16.0, 16384.0)
+    }
 }
 
 /// `m · x`, written out in nalgebra's own order of operations (so the result is the same to the

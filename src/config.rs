@@ -9,12 +9,15 @@
 
 use std::path::Path;
 
-use serde::{Deserialize, Deserializer, Serialize};
+use serde::{Deserialize, Serialize};
 
 use crate::bridge::BridgeSettings;
+use crate::camera::CameraSettings;
+use crate::check::{parse_toml, Check};
 use crate::error::{Error, Result};
 use crate::integrity::IntegritySettings;
 use crate::link::settings::{GnssSettings, LinkSettings, SenderSettings};
+use crate::link::{GeoPoint, SessionConfig};
 use crate::regress::settings::{RegressionSettings, TrainingSettings};
 use crate::smooth::SmootherSettings;
 use crate::telemetry::labels::LabelSettings;
@@ -54,32 +57,6 @@ pub struct Settings {
     pub integrity: IntegritySettings,
 }
 
-/// Image geometry of the ground camera.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct CameraSettings {
-    /// Image width in pixels.
-    pub width: u32,
-    /// Image height in pixels.
-    pub height: u32,
-}
-
-impl Default for CameraSettings {
-    fn default() -> Self {
-        CameraSettings {
-            width: 1440,
-            height: 1080,
-        }
-    }
-}
-
-impl CameraSettings {
-    fn validate(&self, c: &Check) -> Result<()> {
-        c.range("camera.width", self.width as f64, 16.0, 16384.0)?;
-        c.range("camera.height", self.height as f64, 16.0, 16384.0)
-    }
-}
-
 impl Settings {
     /// Load settings: the embedded defaults, overridden by `path` when given.
     pub fn load(path: Option<&Path>) -> Result<Settings> {
@@ -101,7 +78,7 @@ impl Settings {
 
     /// Check every value's range and consistency.
     pub fn validate(&self, origin: &str) -> Result<()> {
-        let c = Check { origin };
+        let c = Check::new(origin);
         self.camera.validate(&c)?;
         self.training.validate(&c)?;
         self.regression.validate(&c)?;
@@ -117,123 +94,23 @@ impl Settings {
     }
 }
 
-/// Deserialize TOML `text` into `T`; an error names `origin`, the key path and the line.
-pub fn parse_toml<T: serde::de::DeserializeOwned>(text: &str, origin: &str) -> Result<T> {
-    let de = toml::Deserializer::new(text);
-    serde_path_to_error::deserialize(de).map_err(|e| {
-        let key = e.path().to_string();
-        let inner = e.into_inner();
-        let line = inner
-            .span()
-            .map(|s| format!(" (line {})", line_of(text, s.start)))
-            .unwrap_or_default();
-        Error::Config {
-            path: origin.to_string(),
-            key: if key == "." {
-                "<top level>".into()
-            } else {
-                key
-            },
-            msg: format!("{}{}", inner.message().trim(), line),
-        }
-    })
-}
-
-fn line_of(text: &str, byte: usize) -> usize {
-    text[..byte.min(text.len())].matches('\n').count() + 1
-}
-
-/// Range and consistency checks that produce [`Error::Config`] naming the key.
-pub struct Check<'a> {
-    origin: &'a str,
-}
-
-impl<'a> Check<'a> {
-    /// Checks whose errors name the file `origin`.
-    pub fn new(origin: &'a str) -> Self {
-        Check { origin }
-    }
-
-    /// An error for `key` with message `msg`.
-    pub fn fail(&self, key: &str, msg: impl Into<String>) -> Error {
-        Error::Config {
-            path: self.origin.to_string(),
-            key: key.to_string(),
-            msg: msg.into(),
-        }
-    }
-
-    /// `lo <= value <= hi`, finite.
-    pub fn range(&self, key: &str, value: f64, lo: f64, hi: f64) -> Result<()> {
-        if !value.is_finite() || value < lo || value > hi {
-            return Err(self.fail(key, format!("{value} is outside [{lo}, {hi}]")));
-        }
-        Ok(())
-    }
-
-    /// `value > 0`, finite.
-    pub fn positive(&self, key: &str, value: f64) -> Result<()> {
-        if !value.is_finite() || value <= 0.0 {
-            return Err(self.fail(key, format!("{value} must be a positive number")));
-        }
-        Ok(())
-    }
-
-    /// `value >= 1` (a count).
-    pub fn at_least_one(&self, key: &str, value: usize) -> Result<()> {
-        if value == 0 {
-            return Err(self.fail(key, "must be at least 1"));
-        }
-        Ok(())
-    }
-}
-
-/// A setting that is either the string `"auto"` or an explicit value.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum AutoOr<T> {
-    /// Let the algorithm choose (documented per setting).
-    Auto,
-    /// An explicit value.
-    Value(T),
-}
-
-impl<T: Copy> AutoOr<T> {
-    /// The explicit value, or `auto()` when automatic.
-    pub fn resolve(self, auto: impl FnOnce() -> T) -> T {
-        match self {
-            AutoOr::Auto => auto(),
-            AutoOr::Value(v) => v,
+// The link's session is built from three sections of the settings; the conversion lives
+// here, where the sections are composed, so that `link` does not depend on `config`.
+impl SessionConfig {
+    /// From the validated settings; `site_origin` from the model, if it has one.
+    pub fn from_settings(s: &Settings, site_origin: Option<GeoPoint>) -> SessionConfig {
+        SessionConfig {
+            link: s.link.clone(),
+            gnss: s.gnss.clone(),
+            sender: s.sender.clone(),
+            site_origin,
+            tick: std::time::Duration::from_millis(SESSION_TICK_MS),
         }
     }
 }
 
-impl<T: Serialize> Serialize for AutoOr<T> {
-    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
-        match self {
-            AutoOr::Auto => s.serialize_str("auto"),
-            AutoOr::Value(v) => v.serialize(s),
-        }
-    }
-}
-
-impl<'de, T: Deserialize<'de>> Deserialize<'de> for AutoOr<T> {
-    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
-        #[derive(Deserialize)]
-        #[serde(untagged)]
-        enum Raw<T> {
-            Str(String),
-            Val(T),
-        }
-        match Raw::<T>::deserialize(d) {
-            Ok(Raw::Str(s)) if s == "auto" => Ok(AutoOr::Auto),
-            Ok(Raw::Str(s)) => Err(serde::de::Error::custom(format!(
-                "expected \"auto\" or a number, found \"{s}\""
-            ))),
-            Ok(Raw::Val(v)) => Ok(AutoOr::Value(v)),
-            Err(_) => Err(serde::de::Error::custom("expected \"auto\" or a number")),
-        }
-    }
-}
+/// How often the link session's time-driven work runs (GNSS silence, retries, heartbeat), ms.
+const SESSION_TICK_MS: u64 = 50;
 
 #[cfg(test)]
 mod tests {
@@ -274,18 +151,5 @@ mod tests {
     fn out_of_range_value_names_key() {
         let e = Settings::from_toml_str("[camera]\nwidth = 3\n", "s.toml").unwrap_err();
         assert!(e.to_string().contains("key `camera.width`"), "{e}");
-    }
-
-    #[test]
-    fn auto_or_parses_both_forms() {
-        #[derive(Deserialize)]
-        struct T {
-            a: AutoOr<f64>,
-            b: AutoOr<f64>,
-        }
-        let t: T = toml::from_str("a = \"auto\"\nb = 2.5\n").unwrap();
-        assert_eq!(t.a, AutoOr::Auto);
-        assert_eq!(t.b, AutoOr::Value(2.5));
-        assert!(toml::from_str::<T>("a = \"big\"\nb = 1.0\n").is_err());
     }
 }

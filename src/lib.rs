@@ -5,8 +5,10 @@
 //! and the bridge are pure; only `app` and the I/O edges touch files, sockets and clocks.
 
 pub mod app;
+pub mod blobs;
 pub mod bridge;
 pub mod camera;
+pub mod check;
 pub mod cli;
 pub mod clock;
 pub mod config;

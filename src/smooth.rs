@@ -12,7 +12,7 @@
 use nalgebra::{Matrix2, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::config::Check;
+use crate::check::Check;
 use crate::error::Result;
 
 /// `[smoother]` settings.

@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::Check;
+use crate::check::Check;
 use crate::error::Result;
 use crate::geo::autopilot::NedConvention;
 use crate::link::apm::MavAutopilot;

@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::Check;
+use crate::check::Check;
 use crate::error::Result;
 
 /// Settings of the integrity gate between the regressor and the sender.

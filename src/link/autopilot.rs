@@ -25,7 +25,7 @@ use super::settings::LinkSettings;
 use super::vehicle::{
     command_long, Attitude, GeoPoint, Stamped, Target, VehiclePosition, VehicleView,
 };
-use crate::config::AutoOr;
+use crate::check::AutoOr;
 
 /// Longest step back of `time_boot_ms` that is still taken as reordering, not a reboot, ms.
 const BOOT_TIME_TOLERANCE_MS: u32 = 500;

@@ -29,8 +29,8 @@ use super::framing::{FrameEncoder, RawFrame, ScanCounters};
 use super::settings::LinkSettings;
 use super::signing::{Rejection, Signer, SigningKey};
 use super::url::LinkUrl;
+use crate::check::AutoOr;
 use crate::clock::SharedClock;
-use crate::config::AutoOr;
 
 #[path = "servers.rs"]
 mod servers;

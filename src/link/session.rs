@@ -27,7 +27,6 @@ use super::session_core::SessionCore;
 use super::settings::{GnssSettings, LinkSettings, SenderSettings};
 use super::vehicle::{GeoPoint, Target, VehicleView};
 use crate::clock::SharedClock;
-use crate::config::Settings;
 
 /// What a session needs to run.
 #[derive(Debug, Clone)]
@@ -39,19 +38,6 @@ pub struct SessionConfig {
     pub site_origin: Option<GeoPoint>,
     /// How often time-driven work runs (GNSS silence, retries, heartbeat), default 50 ms.
     pub tick: Duration,
-}
-
-impl SessionConfig {
-    /// From the validated settings; `site_origin` from the model, if it has one.
-    pub fn from_settings(s: &Settings, site_origin: Option<GeoPoint>) -> SessionConfig {
-        SessionConfig {
-            link: s.link.clone(),
-            gnss: s.gnss.clone(),
-            sender: s.sender.clone(),
-            site_origin,
-            tick: Duration::from_millis(50),
-        }
-    }
 }
 
 /// Something notable the session saw or did (also logged).
@@ -270,7 +256,7 @@ mod tests {
     async fn session_selects_target_judges_gnss_and_switches_sources() {
         let clock = ManualClock::new(10 * S, 1_700_000_000 * S);
         let (link, mut peer) = FakeLink::pair(Arc::new(clock.clone()));
-        let mut cfg = SessionConfig::from_settings(&Settings::default(), None);
+        let mut cfg = SessionConfig::from_settings(&crate::config::Settings::default(), None);
         cfg.sender.switch_source_set = true;
         cfg.tick = Duration::from_millis(5);
         let session = Session::spawn(link.clone(), Arc::new(clock.clone()), cfg);

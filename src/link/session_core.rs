@@ -17,7 +17,7 @@ use super::operator::{Notifier, OperatorEvent};
 use super::param_check::{expected_for, Finding, ParamCheck};
 use super::session::{SessionConfig, SessionEvent};
 use super::vehicle::{Stamped, VehiclePosition, VehicleView};
-use crate::config::AutoOr;
+use crate::check::AutoOr;
 
 /// The session's pure state.
 pub struct SessionCore {

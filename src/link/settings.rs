@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{AutoOr, Check};
+use crate::check::{AutoOr, Check};
 use crate::error::Result;
 
 use super::url::LinkUrl;
@@ -354,7 +354,7 @@ mod tests {
             "s.toml",
         )
         .unwrap();
-        assert_eq!(s.link.system_id, crate::config::AutoOr::Value(42));
+        assert_eq!(s.link.system_id, crate::check::AutoOr::Value(42));
         assert_eq!(s.sender.send, super::SendMode::Always);
         assert_eq!(s.gnss.receivers, super::ReceiverRule::Primary);
     }

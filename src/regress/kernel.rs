@@ -208,7 +208,7 @@ mod tests {
         let labels: Vec<Vector3<f64>> = obs.iter().map(f).collect();
         let s = KernelSettings {
             standardize: true,
-            kernel_scale: crate::config::AutoOr::Auto,
+            kernel_scale: crate::check::AutoOr::Auto,
             ..KernelSettings::default()
         };
         let m = KernelModel::fit(&s, &super::super::PAPER_FEATURES, 3, &obs, &labels).unwrap();

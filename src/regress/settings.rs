@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{AutoOr, Check};
+use crate::check::{AutoOr, Check};
 use crate::error::Result;
 
 /// How the labelled dataset is split into training and validation parts.

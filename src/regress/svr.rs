@@ -196,7 +196,7 @@ mod tests {
         }
         labels[0].x += 1e4;
         let s = SvrSettings {
-            epsilon: crate::config::AutoOr::Value(0.1),
+            epsilon: crate::check::AutoOr::Value(0.1),
             ..SvrSettings::default()
         };
         let m = SvrModel::fit(&s, &super::super::PAPER_FEATURES, 1, &obs, &labels);

@@ -75,7 +75,7 @@ fn every_regressor_fits_small_seeded_data() {
     );
     let mut fair = RegressionSettings::default();
     fair.kernel.standardize = true;
-    fair.kernel.kernel_scale = crate::config::AutoOr::Auto;
+    fair.kernel.kernel_scale = crate::check::AutoOr::Auto;
     let (_, m) = train_and_score_with(&fair, RegressorKind::Kernel, &spec, 2000);
     assert!(mad(&m)[0] < 5.0, "{:?}", mad(&m));
     assert!(

@@ -171,7 +171,7 @@ impl Ekf3Params {
         ((viso.max(gps) * 1000.0) as u64 / STEP_US) * STEP_US
     }
 
-    pub(crate) fn validate(&self, c: &crate::config::Check) -> crate::Result<()> {
+    pub(crate) fn validate(&self, c: &crate::check::Check) -> crate::Result<()> {
         for (k, v, lo, hi) in [
             ("ek3_pos_i_gate", self.ek3_pos_i_gate, 100.0, 1000.0),
             ("ek3_vel_i_gate", self.ek3_vel_i_gate, 100.0, 1000.0),

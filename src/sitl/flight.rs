@@ -7,7 +7,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::trajectory::{Phase, Trajectory};
-use crate::config::Check;
+use crate::check::Check;
 use crate::error::Result;
 
 /// `[flight]`: where the drone starts, its limits, and the segments it flies in order.

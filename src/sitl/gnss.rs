@@ -16,7 +16,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::Check;
+use crate::check::Check;
 use crate::error::Result;
 use crate::link::apm::{self, EkfStatusFlags, GpsFixType};
 

@@ -23,7 +23,7 @@ pub use super::autopilot_config::{AutopilotSection, OriginMode, StreamRates};
 pub use super::flight::{Axis, FlightSection, Segment};
 pub use super::gnss::OutageSection;
 use crate::camera::PinholeCamera;
-use crate::config::{AutoOr, Check};
+use crate::check::{AutoOr, Check};
 use crate::error::{Error, Result};
 use crate::geo::Geodetic;
 
@@ -205,7 +205,7 @@ impl Scenario {
 
     /// Parse and check TOML text; `origin` names the file in errors.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Scenario> {
-        let s: Scenario = crate::config::parse_toml(text, origin)?;
+        let s: Scenario = crate::check::parse_toml(text, origin)?;
         s.validate(&Check::new(origin))?;
         Ok(s)
     }

@@ -44,7 +44,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::tlog::{read_file, MavMessage, TlogRecord, TlogReport, TlogSlice};
-use crate::config::Check;
+use crate::check::Check;
 use crate::error::Result;
 use crate::geo::{GeoOrigin, Geodetic, LocalNed};
 use crate::regress::Attitude;

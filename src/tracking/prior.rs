@@ -3,7 +3,7 @@
 //! estimate, projected through the model's camera. Image space only, so the tracker stays a
 //! 2D stage.
 
-use crate::vision::blobs::PixelRect;
+use crate::blobs::PixelRect;
 
 /// The drone's expected place and size in one frame.
 #[derive(Debug, Clone, Copy, PartialEq)]

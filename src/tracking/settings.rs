@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::Check;
+use crate::check::Check;
 use crate::error::Result;
 
 /// Settings of the tracker.

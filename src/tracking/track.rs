@@ -6,7 +6,7 @@ use nalgebra::Vector2;
 
 use super::kalman::Kalman2d;
 use super::settings::TrackingSettings;
-use crate::vision::blobs::{Blob, PixelRect};
+use crate::blobs::{Blob, PixelRect};
 
 /// Per-frame decay of a track's held size and area.
 pub const HOLD_DECAY: f64 = 0.02;

@@ -23,7 +23,7 @@
 use super::prior::ImagePrior;
 use super::settings::TrackingSettings;
 use super::track::{centre_inside, Track, POLARITY_SETTLED};
-use crate::vision::blobs::{Blob, PixelRect};
+use crate::blobs::{Blob, PixelRect};
 
 pub use super::track::{merge_blobs, HOLD_DECAY};
 

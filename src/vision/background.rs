@@ -18,8 +18,8 @@ use opencv::core::{
 use opencv::imgproc;
 use opencv::prelude::*;
 
-use super::blobs::PixelRect;
 use super::reseed::{fill, ring_spread, Patch, MAX_RING_SPREAD};
+use crate::blobs::PixelRect;
 
 /// Foreground pixels are learned at this share of the background rate.
 const FOREGROUND_RATE_SHARE: f64 = 0.1;

@@ -5,7 +5,7 @@ use opencv::core::{Mat, Size};
 use opencv::imgproc;
 use opencv::prelude::*;
 
-use super::blobs::PixelRect;
+use crate::blobs::PixelRect;
 
 /// Tile size of the foreground scan, processing pixels.
 pub const TILE: usize = 16;

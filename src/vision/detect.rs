@@ -16,12 +16,12 @@ use opencv::prelude::*;
 use opencv::video::{self, BackgroundSubtractorMOG2};
 
 use super::background::{Background, BackgroundParams};
-use super::blobs::{merge_touching, Blob, PixelRect};
 use super::candidates::{active_regions, downscale, small_size, TILE};
 use super::frame::Frame;
 use super::mask::{validate_polygon, IgnoreMask};
 use super::measure::{measure_roi, MeasureParams, MeasureScratch};
 use super::settings::{DetectMethod, Polarity, VisionSettings};
+use crate::blobs::{merge_touching, Blob, PixelRect};
 use crate::error::{Error, Result};
 
 /// Time spent per phase, seconds, summed over frames.

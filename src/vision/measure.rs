@@ -38,9 +38,9 @@ use opencv::core::{Mat, Point, Scalar, Size, BORDER_CONSTANT, CV_32S};
 use opencv::imgproc;
 use opencv::prelude::*;
 
-use super::blobs::{Blob, PixelRect};
 use super::mask::IgnoreMask;
 use super::settings::Polarity;
+use crate::blobs::{Blob, PixelRect};
 
 /// Thresholds and rules of the measurement.
 #[derive(Debug, Clone, Copy)]

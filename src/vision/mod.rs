@@ -13,7 +13,6 @@
 //!   [`settings`]: `[vision]`.
 
 pub mod background;
-pub mod blobs;
 pub mod candidates;
 pub mod capture;
 pub mod detect;
@@ -26,7 +25,7 @@ pub mod reseed;
 pub mod settings;
 pub mod source;
 
-pub use blobs::{Blob, PixelRect};
+pub use crate::blobs::{Blob, PixelRect};
 pub use detect::Detector;
 pub use frame::Frame;
 pub use pipeline::VisionPipeline;

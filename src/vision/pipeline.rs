@@ -3,10 +3,10 @@
 //! Pure like its parts; the detector is built on the first frame (its size fixes the
 //! buffers) and the tracker tells it which region to keep out of the background.
 
-use super::blobs::Blob;
 use super::detect::Detector;
 use super::frame::Frame;
 use super::settings::VisionSettings;
+use crate::blobs::Blob;
 use crate::error::Result;
 use crate::tracking::{ImagePrior, TrackObservation, Tracker, TrackerStats, TrackingSettings};
 

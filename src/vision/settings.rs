@@ -4,7 +4,8 @@
 use serde::{Deserialize, Serialize};
 
 use super::mask::{validate_polygon, Polygon};
-use crate::config::{CameraSettings, Check};
+use crate::camera::CameraSettings;
+use crate::check::Check;
 use crate::error::Result;
 
 /// Foreground detection method.

@@ -1,4 +1,6 @@
-//! Blobs: what the detector reports for one moving object in one frame.
+//! Blobs: what the detector reports for one moving object in one frame, and the pixel
+//! rectangles they and the tracker's search windows are made of. A leaf module: the
+//! detector ([`crate::vision`]) makes them, the tracker ([`crate::tracking`]) consumes them.
 
 /// One detected moving object, measured at full resolution.
 ///
