@@ -278,6 +278,17 @@ fn scenario_checks(
     cases: &mut Vec<Case>,
 ) -> anyhow::Result<()> {
     let ratio = [0, 1, 2].map(|k| lsb.mad[k] / best.mad[k]);
+    // Best trained on a tenth of the rows against lsboost on all of them.
+    let tenth_of_the_rows = |noise: &str| -> anyhow::Result<(Check, Case)> {
+        let n = n_train / 10;
+        let (b10, _) = run_case(settings, sc.name, RegressorKind::Best, train, test, n)?;
+        let check = Check {
+            target: format!("best on {n} rows beats lsboost on {n_train} (noise {noise})"),
+            measured: format!("{} vs {} m", fmt3(b10.mad), fmt3(lsb.mad)),
+            met: (0..3).all(|k| b10.mad[k] < lsb.mad[k]),
+        };
+        Ok((check, b10))
+    };
     match sc.name {
         "paper/none" => {
             let rel = [0, 1, 2].map(|k| lsb.mad[k] / PAPER_LSBOOST_MAD[k] - 1.0);
@@ -291,12 +302,8 @@ fn scenario_checks(
                 measured: format!("{} m", fmt3(best.mad)),
                 met: best.mad.iter().all(|&m| m <= 0.02),
             });
-            let (b10, _) = run_case(settings, sc.name, RegressorKind::Best, train, test, n_train / 10)?;
-            checks.push(Check {
-                target: format!("best on {} rows beats lsboost on {} (noise none)", n_train / 10, n_train),
-                measured: format!("{} vs {} m", fmt3(b10.mad), fmt3(lsb.mad)),
-                met: (0..3).all(|k| b10.mad[k] < lsb.mad[k]),
-            });
+            let (check, b10) = tenth_of_the_rows("none")?;
+            checks.push(check);
             cases.push(b10);
         }
         "paper/pixel" => {
@@ -305,12 +312,8 @@ fn scenario_checks(
                 measured: format!("{} vs {} m, ratio {:.2}/{:.2}/{:.2}", fmt3(best.mad), fmt3(lsb.mad), ratio[0], ratio[1], ratio[2]),
                 met: ratio.iter().all(|&r| r >= 2.5),
             });
-            let (b10, _) = run_case(settings, sc.name, RegressorKind::Best, train, test, n_train / 10)?;
-            checks.push(Check {
-                target: format!("best on {} rows beats lsboost on {} (noise pixel)", n_train / 10, n_train),
-                measured: format!("{} vs {} m", fmt3(b10.mad), fmt3(lsb.mad)),
-                met: (0..3).all(|k| b10.mad[k] < lsb.mad[k]),
-            });
+            let (check, b10) = tenth_of_the_rows("pixel")?;
+            checks.push(check);
             cases.push(b10);
         }
         "paper/realistic" => {
