@@ -6,7 +6,7 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use crate::common::{wait_state, wait_stats, within};
+use crate::common::{wait_state, within};
 use groundcam::clock::SystemClock;
 use groundcam::link::apm::MavMessage;
 use groundcam::link::{AutopilotLink, LinkOptions, LinkState, LinkUrl, MavLink};
@@ -43,11 +43,10 @@ async fn the_live_camera_draws_the_drone_where_the_autopilots_sim_state_puts_it(
     )
     .await
     .unwrap();
-    // A udpin link answers whoever spoke: wait for the vehicle's first frame.
-    wait_stats(&link, 5.0, "the vehicle's first frame", |st| {
-        st.frames_rx > 0
-    })
-    .await;
+    // A udpin link answers whoever spoke. It counts a frame before it stores the sender's
+    // address, so the first frame is not enough: wait for the link to be up (set once the
+    // reply address is).
+    wait_state(&link, 5.0, |st| st == LinkState::Up).await;
     assert_eq!(slot.counts(), (0, 0), "no SIM_STATE before it is asked for");
     within(
         5.0,
