@@ -21,7 +21,7 @@ use groundcam::sitl::world::{Timing, World, WorldSource};
 use groundcam::telemetry::tlog::{read_file, TlogSlice};
 
 /// How long the replayed log runs before the video starts, s: time for the bridge to see the
-/// vehicle's heartbeat, a good fix and the EKF origin before the first frame.
+/// vehicle's heartbeat and a good fix, and to read the EKF origin, before the first frame.
 const LOG_LEAD_S: f64 = 3.0;
 
 fn records(path: &std::path::Path) -> usize {
@@ -109,7 +109,10 @@ fn sim_short_then_replay_of_a_generated_log() {
     // --- replay: the flight's telemetry as a tlog, the landing's video as a file ---
     // The log is what a ground station recorded from a few seconds before the video on: it
     // starts in mid-flight (armed, fix good, no boot-time messages), as a field recording
-    // often does, and the replay is paced over that span, not over the whole flight.
+    // often does, and the replay is paced over that span, not over the whole flight. It holds
+    // no GPS_GLOBAL_ORIGIN (sent once, at the first fix), so the replayed vehicle reports the
+    // model's site origin (`ReplayOptions::origin`); a log-held origin is read in
+    // `sitl::replay`'s unit tests.
     let world = Arc::new(World::new(&scenario).unwrap());
     let mut vehicle = SimAutopilot::from_scenario(&scenario).unwrap();
     let end_s = world.trajectory.duration_s();
