@@ -1,6 +1,7 @@
 //! The field-data session folder (DESIGN.md §4), written by `collect`, read by `train`:
 //! `session.json`, `features.csv` (t = UNIX seconds on the session clock), `telemetry.tlog`
-//! (every MAVLink message received, UNIX µs on the same clock), optional `video.avi`.
+//! (every MAVLink message received, UNIX µs on the same clock), optional `video.avi`, and
+//! `background.png` (the site without the drone) once the flight is long enough.
 
 use std::path::{Path, PathBuf};
 
@@ -13,6 +14,9 @@ pub const SESSION_JSON: &str = "session.json";
 pub const FEATURES_CSV: &str = "features.csv";
 pub const TELEMETRY_TLOG: &str = "telemetry.tlog";
 pub const VIDEO_AVI: &str = "video.avi";
+/// The site without the drone: the median of frames sampled over the flight
+/// ([`crate::vision::site_background`]), rewritten as the flight goes on.
+pub const BACKGROUND_PNG: &str = "background.png";
 
 /// session.json.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -61,6 +65,9 @@ impl SessionPaths {
     }
     pub fn video(&self) -> PathBuf {
         self.dir.join(VIDEO_AVI)
+    }
+    pub fn background(&self) -> PathBuf {
+        self.dir.join(BACKGROUND_PNG)
     }
 }
 

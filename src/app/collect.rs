@@ -3,15 +3,18 @@
 //! Records, on one clock (UNIX time at start + monotonic time since, so nothing jumps when
 //! NTP steps the system clock): every MAVLink message received (telemetry.tlog, one record
 //! per message, written through at once), the per-frame features of the tracked drone
-//! (features.csv, flushed every second), optionally the video (video.avi, MJPG), and
-//! session.json. Like the bridge it sends its own HEARTBEAT and asks for the streams it needs.
-//! A killed process leaves everything up to the last second readable; a failed write (full
+//! (features.csv, flushed every second), optionally the video (video.avi, MJPG),
+//! session.json, and the site without the drone (background.png, rewritten every few
+//! samples once the flight is long enough). Like the bridge it sends its own HEARTBEAT and
+//! asks for the streams it needs. A killed process leaves everything up to the last second readable; a failed write (full
 //! disk, unwritable folder) stops the session with an error naming the file and keeps what
 //! was written; Ctrl-C closes cleanly.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::Sender;
 use std::sync::Arc;
+use std::thread::JoinHandle;
 use std::time::Duration;
 
 use opencv::prelude::*;
@@ -28,6 +31,7 @@ use crate::session::{SessionInfo, SessionPaths};
 use crate::telemetry::labels::LabelExtractor;
 use crate::telemetry::{TlogRecord, TlogWriter};
 use crate::vision::capture::quiet_opencv_logging;
+use crate::vision::site_background::{self, BackgroundRecorder, Sampler};
 
 /// Totals of a session.
 #[derive(Debug, Default)]
@@ -56,6 +60,70 @@ fn video_tap(path: &Path) -> FrameTapFactory {
     })
 }
 
+/// A sampled frame for the site background: (width, height, grey pixels).
+type BackgroundSample = (usize, usize, Vec<u8>);
+
+/// The tap of a session's camera thread: the video (when recorded) and one frame per
+/// [`site_background::SAMPLE_INTERVAL_US`] to the site background's writer.
+fn session_tap(
+    video: Option<FrameTapFactory>,
+    background: Sender<BackgroundSample>,
+) -> FrameTapFactory {
+    Box::new(move |info| {
+        let mut video = video.map(|v| v(info)).transpose()?;
+        let mut sampler = Sampler::default();
+        Ok(Box::new(move |frame: &crate::vision::Frame| {
+            if let Some(v) = video.as_mut() {
+                v(frame)?;
+            }
+            if sampler.take(frame.t_us) {
+                // The writer outlives the camera thread; a send fails only if it stopped on
+                // a write error, which it reports itself.
+                let _ = background.send((
+                    frame.width() as usize,
+                    frame.height() as usize,
+                    frame.pixels().to_vec(),
+                ));
+            }
+            Ok(())
+        }))
+    })
+}
+
+/// Samples between rewrites of `background.png` (a killed session keeps the last one).
+const BACKGROUND_REWRITE_EVERY: usize = 8;
+
+/// The site background's writer, off the camera thread (a median of 32 full frames takes
+/// longer than a frame period): it takes the median of the samples and rewrites `path`
+/// every [`BACKGROUND_REWRITE_EVERY`] samples and when the samples stop. Returns how many
+/// samples the last file holds (0: the flight was too short for one).
+fn background_writer(path: PathBuf) -> (Sender<BackgroundSample>, JoinHandle<Result<usize>>) {
+    let (tx, rx) = std::sync::mpsc::channel::<BackgroundSample>();
+    let handle = std::thread::spawn(move || {
+        let mut rec = BackgroundRecorder::new();
+        let (mut written, mut fresh) = (0, 0);
+        let write = |rec: &BackgroundRecorder| -> Result<usize> {
+            match rec.median() {
+                Some(bg) => bg.save(&path).map(|()| rec.samples()),
+                None => Ok(0),
+            }
+        };
+        for (w, h, px) in rx {
+            rec.push(w, h, &px);
+            fresh += 1;
+            if fresh >= BACKGROUND_REWRITE_EVERY {
+                written = write(&rec)?.max(written);
+                fresh = 0;
+            }
+        }
+        if fresh > 0 {
+            written = write(&rec)?.max(written);
+        }
+        Ok(written)
+    });
+    (tx, handle)
+}
+
 /// A write that failed mid-session (full disk, vanished folder) is a runtime failure: the
 /// session stops, and what was written stays.
 fn stopped(e: Error) -> Error {
@@ -82,6 +150,7 @@ fn discard(paths: &SessionPaths, created_dir: bool) {
         paths.telemetry(),
         paths.video(),
         paths.info(),
+        paths.background(),
     ] {
         let _ = std::fs::remove_file(p);
     }
@@ -115,7 +184,11 @@ pub fn run(args: &CollectArgs, settings: &Settings) -> anyhow::Result<()> {
     let mut features = FeatureWriter::create(&paths.features(), true, false)?;
     features.set_flush_every(25);
     let mut tlog = TlogWriter::create(&paths.telemetry())?;
-    let tap = args.save_video.then(|| video_tap(&paths.video()));
+    let (background, background_thread) = background_writer(paths.background());
+    let tap = Some(session_tap(
+        args.save_video.then(|| video_tap(&paths.video())),
+        background,
+    ));
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -229,6 +302,12 @@ pub fn run(args: &CollectArgs, settings: &Settings) -> anyhow::Result<()> {
     });
     // Whatever happened, push what is buffered to disk before reporting.
     let flushed = features.flush().and(tlog.flush());
+    // The camera thread has ended, so the tap's sender is gone and the writer finishes.
+    let background = background_thread.join().unwrap_or_else(|_| {
+        Err(Error::Runtime(
+            "the site background's writer panicked".into(),
+        ))
+    });
     let c = match result {
         Ok(c) => c,
         Err((e, opened)) => {
@@ -242,8 +321,24 @@ pub fn run(args: &CollectArgs, settings: &Settings) -> anyhow::Result<()> {
         }
     };
     flushed?;
+    let background = match background {
+        Ok(0) => format!(
+            "; no site background (the flight was shorter than {} samples {} s apart)",
+            site_background::MIN_SAMPLES,
+            site_background::SAMPLE_INTERVAL_US / 1_000_000
+        ),
+        Ok(n) => format!(
+            "; site background of {n} samples in {}",
+            paths.background().display()
+        ),
+        // The session itself is whole; only the background (which train can do without) is not.
+        Err(e) => {
+            tracing::warn!("site background not written: {e}");
+            format!("; site background not written: {e}")
+        }
+    };
     println!(
-        "session {}: {} frames ({} with the drone tracked), {} telemetry messages{}",
+        "session {}: {} frames ({} with the drone tracked), {} telemetry messages{}{background}",
         paths.dir.display(),
         c.frames,
         c.tracked,
@@ -251,4 +346,56 @@ pub fn run(args: &CollectArgs, settings: &Settings) -> anyhow::Result<()> {
         if args.save_video { ", video.avi" } else { "" }
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::vision::site_background::{SiteBackground, MIN_SAMPLES};
+
+    #[test]
+    fn the_background_is_on_disk_while_the_flight_goes_on_and_final_at_its_end() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("background.png");
+        let (tx, handle) = background_writer(path.clone());
+        let frame = |k: usize| -> BackgroundSample {
+            let mut px = vec![100u8; 8 * 6];
+            let n = px.len();
+            px[k % n] = 0; // the drone, elsewhere each time
+            (8, 6, px)
+        };
+        for k in 0..BACKGROUND_REWRITE_EVERY.max(MIN_SAMPLES) {
+            tx.send(frame(k)).unwrap();
+        }
+        // A killed session keeps what the last rewrite wrote: wait for it without a sleep
+        // as synchronisation (the writer rewrites every few samples on its own thread).
+        let mut k = BACKGROUND_REWRITE_EVERY.max(MIN_SAMPLES);
+        while !path.exists() {
+            tx.send(frame(k)).unwrap();
+            k += 1;
+            assert!(k < 1000, "never written");
+            std::thread::yield_now();
+        }
+        tx.send(frame(k)).unwrap();
+        drop(tx);
+        let n = handle.join().unwrap().unwrap();
+        assert!(n >= MIN_SAMPLES);
+        assert_eq!(
+            SiteBackground::load(&path).unwrap(),
+            SiteBackground::new(8, 6, vec![100; 48]).unwrap()
+        );
+    }
+
+    #[test]
+    fn a_short_flight_writes_no_background() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("background.png");
+        let (tx, handle) = background_writer(path.clone());
+        for _ in 0..MIN_SAMPLES - 1 {
+            tx.send((4, 4, vec![7; 16])).unwrap();
+        }
+        drop(tx);
+        assert_eq!(handle.join().unwrap().unwrap(), 0);
+        assert!(!path.exists());
+    }
 }

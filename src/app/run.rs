@@ -13,6 +13,7 @@ use crate::link::{GeoPoint, LinkOptions, LinkUrl, MavLink, Session, SessionConfi
 use crate::regress::model_file::ModelFile;
 use crate::vision::capture::{open_source, quiet_opencv_logging, FileOptions, FileSource};
 use crate::vision::live::LiveOptions;
+use crate::vision::site_background::{self, SiteBackground};
 use crate::vision::{FrameSource, Paced, SourceSpec};
 
 /// Load the model and make the estimator; refuses a model that cannot be placed on the earth.
@@ -41,7 +42,37 @@ pub fn estimator_for(path: &Path, settings: &Settings) -> crate::Result<(Estimat
     } else {
         est
     };
+    let est = est.with_site_background(site_background_for(path, &file)?);
     Ok((est, file))
+}
+
+/// The site background kept beside the model (`M.background.png`), if there is one; one of
+/// another size than the model's image is refused (it is of another camera or site).
+pub fn site_background_for(
+    model: &Path,
+    file: &ModelFile,
+) -> crate::Result<Option<SiteBackground>> {
+    let path = site_background::beside_model(model);
+    if !path.exists() {
+        return Ok(None);
+    }
+    let bg = SiteBackground::load(&path)?;
+    if (bg.width() as u32, bg.height() as u32) != (file.image.width, file.image.height) {
+        return Err(Error::bad_input(
+            &path,
+            format!(
+                "the site background is {}x{} but the model {} was trained on {}x{} images: \
+                 it is of another camera (train again, or remove it)",
+                bg.width(),
+                bg.height(),
+                model.display(),
+                file.image.width,
+                file.image.height
+            ),
+        ));
+    }
+    tracing::info!("site background: {}", path.display());
+    Ok(Some(bg))
 }
 
 /// Open the MAVLink link at `url` and start the vehicle session on it (inside a runtime).

@@ -45,6 +45,7 @@ use crate::sitl::score::{score, score_vehicle, RunScore, ScoreInput, VehicleEsti
 use crate::sitl::trajectory::Phase;
 use crate::sitl::vehicle::{run_offline, write_tlog};
 use crate::sitl::world::{FrameTruth, Timing, World, WorldSource};
+use crate::vision::site_background::Recording;
 use crate::vision::{FrameSource, VisionPipeline};
 
 /// Everything a sim run measured (the `--json` object; DESIGN.md §4 fields at the top).
@@ -367,7 +368,8 @@ fn write_landing_outputs(
 }
 
 /// Render the collection windows into a session folder: `telemetry.tlog` (the autopilot's
-/// messages, UNIX-stamped), `features.csv` (frames on the same clock) and `session.json`.
+/// messages, UNIX-stamped), `features.csv` (frames on the same clock), `session.json` and
+/// `background.png` (the site without the drone), as `collect` writes them.
 /// Returns (frames, frames with a track).
 fn record_collection(
     world: &Arc<World>,
@@ -410,9 +412,18 @@ fn record_collection(
     let mut pipeline = VisionPipeline::new(&settings.vision, &settings.tracking);
     let mut writer = FeatureWriter::create(&paths.features(), true, false)?;
     let bar = crate::app::progress::bar(info.frame_count.unwrap_or(0), "collection flight");
-    let s =
-        crate::app::detect::run_detect(&mut source, &mut pipeline, &mut writer, Some(&bar), None)?;
+    let mut recording = Recording::new(&mut source);
+    let s = crate::app::detect::run_detect(
+        &mut recording,
+        &mut pipeline,
+        &mut writer,
+        Some(&bar),
+        None,
+    )?;
     bar.finish_and_clear();
+    if let Some(bg) = recording.recorder().median() {
+        bg.save(&paths.background())?;
+    }
     Ok((s.frames, s.with_track))
 }
 

@@ -16,6 +16,7 @@ use crate::regress::{fit, score, split, validation_split, RegressorKind, TrainDa
 use crate::session::{SessionInfo, SessionPaths};
 use crate::telemetry::dataset::label_features;
 use crate::telemetry::labels::labels_from_tlog;
+use crate::vision::site_background::{self, SiteBackground};
 
 /// Fit `kind` on the rows `idx` of `table`.
 pub fn fit_rows(
@@ -107,6 +108,8 @@ pub struct TrainInput {
     pub describe: String,
     /// Whether the table was labelled here (then it is written next to the model).
     pub labelled_here: bool,
+    /// The site without the drone, from the same flight (kept beside the model).
+    pub background: Option<SiteBackground>,
 }
 
 fn image_size(image: Option<(u32, u32)>, settings: &Settings) -> ImageSize {
@@ -158,6 +161,10 @@ pub fn session_input(
             ),
         ));
     }
+    let background = match paths.background().exists() {
+        true => Some(SiteBackground::load(&paths.background())?),
+        false => None,
+    };
     let image = match (&info, image) {
         (Some(i), None) => ImageSize {
             width: i.width,
@@ -179,6 +186,7 @@ pub fn session_input(
             report
         ),
         labelled_here: true,
+        background,
     })
 }
 
@@ -208,6 +216,7 @@ fn load_input(args: &TrainArgs, settings: &Settings) -> crate::Result<TrainInput
             .map(|[lat, lon, alt]| GeoOrigin::new(lat, lon, alt)),
         image: image_size(args.image, settings),
         labelled_here: false,
+        background: None,
     })
 }
 
@@ -305,6 +314,7 @@ pub fn train_and_save(
         table.rows.len(),
     );
     file.save(out)?;
+    keep_site_background(input, out, w)?;
     writeln!(
         w,
         "saved {} ({} fitted on all {} rows in {:.1} s; the validation above is of fits on the training parts)",
@@ -315,6 +325,44 @@ pub fn train_and_save(
     )
     .map_err(io)?;
     Ok(file)
+}
+
+/// Keep the input's site background beside the model `out` (`M.background.png`), or remove
+/// one a previous model of that name left (it would be of another flight, maybe another site).
+fn keep_site_background(
+    input: &TrainInput,
+    out: &Path,
+    w: &mut dyn std::io::Write,
+) -> crate::Result<()> {
+    let io = |e: std::io::Error| crate::Error::Runtime(format!("writing the report: {e}"));
+    let path = site_background::beside_model(out);
+    let size = (input.image.width as usize, input.image.height as usize);
+    let bg = input.background.as_ref();
+    if let Some(bg) = bg.filter(|bg| (bg.width(), bg.height()) == size) {
+        bg.save(&path)?;
+        return writeln!(
+            w,
+            "saved the site background (the flight without the drone) to {}",
+            path.display()
+        )
+        .map_err(io);
+    }
+    if let Some(bg) = bg {
+        writeln!(
+            w,
+            "the site background ({}x{}) is not of the training images' size ({}x{}): not kept",
+            bg.width(),
+            bg.height(),
+            size.0,
+            size.1
+        )
+        .map_err(io)?;
+    }
+    if path.exists() {
+        std::fs::remove_file(&path).map_err(|e| crate::Error::io(&path, "remove", e))?;
+        writeln!(w, "removed {}: it was an earlier model's", path.display()).map_err(io)?;
+    }
+    Ok(())
 }
 
 /// Fewest labelled rows a model is fitted on ([`crate::regress::fit`] refuses fewer).
@@ -354,4 +402,51 @@ pub fn check_writable(path: &std::path::Path) -> crate::Result<()> {
     std::fs::write(&probe, b"").map_err(|e| crate::Error::io(path, "create", e))?;
     let _ = std::fs::remove_file(&probe);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn input(background: Option<SiteBackground>) -> TrainInput {
+        TrainInput {
+            table: FeatureTable {
+                rows: Vec::new(),
+                has_bbox: true,
+                labelled: true,
+            },
+            origin: None,
+            image: ImageSize {
+                width: 8,
+                height: 6,
+            },
+            describe: String::new(),
+            labelled_here: true,
+            background,
+        }
+    }
+
+    #[test]
+    fn the_site_background_goes_beside_the_model_and_an_older_ones_is_removed() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("m.json");
+        let beside = site_background::beside_model(&out);
+        let bg = SiteBackground::new(8, 6, vec![90; 48]).unwrap();
+        let mut said = Vec::new();
+        keep_site_background(&input(Some(bg.clone())), &out, &mut said).unwrap();
+        assert_eq!(SiteBackground::load(&beside).unwrap(), bg);
+        // Trained again under the same name from a flight without one (a features CSV), or
+        // with one of another size: the old background is not left to be used with it.
+        keep_site_background(&input(None), &out, &mut said).unwrap();
+        assert!(!beside.exists());
+        keep_site_background(&input(Some(bg.clone())), &out, &mut said).unwrap();
+        let other = SiteBackground::new(4, 3, vec![90; 12]).unwrap();
+        keep_site_background(&input(Some(other)), &out, &mut said).unwrap();
+        assert!(!beside.exists());
+        let said = String::from_utf8(said).unwrap();
+        assert!(
+            said.contains("not kept") && said.contains("removed"),
+            "{said}"
+        );
+    }
 }

@@ -15,17 +15,30 @@ use crate::telemetry::align::{estimate_offset, AlignError, AlignParams, Alignmen
 use crate::telemetry::dataset::label_features;
 use crate::telemetry::labels::{labels_from_tlog, LabelSettings, LabelTrack};
 use crate::vision::capture::{quiet_opencv_logging, FileOptions, FileSource};
+use crate::vision::site_background::{BackgroundRecorder, Sampler, SiteBackground};
 use crate::vision::{FrameSource, VisionPipeline};
 
-/// Every tracked frame of the video (t = file position, seconds).
-pub fn detect_video(path: &Path, settings: &Settings) -> Result<(FeatureTable, ImageSize)> {
+/// Every tracked frame of the video (t = file position, seconds), its image size and the
+/// site background (the median of frames sampled over it; `None` for a short video).
+pub fn detect_video(
+    path: &Path,
+    settings: &Settings,
+) -> Result<(FeatureTable, ImageSize, Option<SiteBackground>)> {
     quiet_opencv_logging();
     let mut src = FileSource::open(path, FileOptions::default()).map_err(Error::from)?;
     let info = src.info().clone();
     let bar = crate::app::progress::bar(info.frame_count.unwrap_or(0), "detecting");
     let mut pipe = VisionPipeline::new(&settings.vision, &settings.tracking);
     let mut rows = Vec::new();
+    let (mut sampler, mut recorder) = (Sampler::default(), BackgroundRecorder::new());
     while let Some(frame) = src.next_frame().map_err(Error::from)? {
+        if sampler.take(frame.t_us) {
+            recorder.push(
+                frame.width() as usize,
+                frame.height() as usize,
+                frame.pixels(),
+            );
+        }
         if let Some(o) = pipe.process(&frame)? {
             rows.push(FeatureRow::from_track(&o));
         }
@@ -42,6 +55,7 @@ pub fn detect_video(path: &Path, settings: &Settings) -> Result<(FeatureTable, I
             width: info.width,
             height: info.height,
         },
+        recorder.median(),
     ))
 }
 
@@ -131,7 +145,7 @@ pub fn describe_alignment(a: &Alignment) -> String {
 pub fn video_input(args: &TrainArgs, settings: &Settings) -> Result<TrainInput> {
     let video = args.video.as_ref().expect("clap: --video");
     let tlog = args.tlog.as_ref().expect("clap: --tlog requires --video");
-    let (frames, image) = detect_video(video, settings)?;
+    let (frames, image, background) = detect_video(video, settings)?;
     if frames.rows.is_empty() {
         return Err(Error::bad_input(
             video,
@@ -194,6 +208,7 @@ pub fn video_input(args: &TrainArgs, settings: &Settings) -> Result<TrainInput> 
             report
         ),
         labelled_here: true,
+        background,
     })
 }
 

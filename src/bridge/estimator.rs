@@ -4,6 +4,8 @@
 //! autopilot's own convention (DESIGN.md §5: positions must be relative to the EKF origin, not
 //! to the model's site origin) with the covariance carried through the same Jacobian.
 
+use std::sync::Arc;
+
 use nalgebra::{Matrix3, Vector3};
 
 use crate::geo::autopilot::{EkfFrame, NedConvention, SiteToEkf};
@@ -11,6 +13,7 @@ use crate::geo::GeoOrigin;
 use crate::link::GeoPoint;
 use crate::regress::{Estimate, Model, Observation};
 use crate::smooth::{Smoothed, Smoother, SmootherSettings};
+use crate::vision::site_background::SiteBackground;
 
 /// One estimate.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -42,6 +45,7 @@ pub struct Estimator {
     to_ekf: Option<(GeoPoint, SiteToEkf)>,
     last_track: Option<u64>,
     image: Option<(u32, u32)>,
+    site_background: Option<Arc<SiteBackground>>,
 }
 
 impl Estimator {
@@ -62,7 +66,20 @@ impl Estimator {
             to_ekf: None,
             last_track: None,
             image: None,
+            site_background: None,
         }
+    }
+
+    /// The site without the drone, recorded with the model's training flight: the camera
+    /// side refills its reference from it where a still drone was taken in.
+    pub fn with_site_background(mut self, site: Option<SiteBackground>) -> Self {
+        self.site_background = site.map(Arc::new);
+        self
+    }
+
+    /// The site background, for the vision pipeline.
+    pub fn site_background(&self) -> Option<Arc<SiteBackground>> {
+        self.site_background.clone()
     }
 
     /// The image size (width, height, pixels) the model was trained on: its self-calibrated

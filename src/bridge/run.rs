@@ -71,13 +71,17 @@ pub async fn run_bridge<L: AutopilotLink>(
 ) -> Result<BridgeReport> {
     let stop = Arc::new(AtomicBool::new(false));
     let prior: vision_thread::SharedPrior = Arc::new(Mutex::new(None));
-    let (mut rx, camera) = vision_thread::spawn_with_prior(
+    let guide = vision_thread::Guide {
+        prior: prior.clone(),
+        site_background: estimator.site_background(),
+    };
+    let (mut rx, camera) = vision_thread::spawn_guided(
         settings,
         open_source,
         None,
         opts.max_frames,
         stop.clone(),
-        Some(prior.clone()),
+        Some(guide),
     );
     let mut run = Run {
         core: BridgeCore::new(settings, estimator),

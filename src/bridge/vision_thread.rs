@@ -13,6 +13,7 @@ use tokio::sync::mpsc;
 use crate::config::Settings;
 use crate::error::Error;
 use crate::tracking::{ImagePrior, TrackObservation};
+use crate::vision::site_background::SiteBackground;
 use crate::vision::{FrameSource, SourceInfo, SourceStats, VisionPipeline};
 
 /// What the camera side reports, one per frame plus the end.
@@ -62,17 +63,27 @@ pub fn spawn(
     max_frames: Option<u64>,
     stop: Arc<std::sync::atomic::AtomicBool>,
 ) -> (mpsc::Receiver<VisionEvent>, JoinHandle<()>) {
-    spawn_with_prior(settings, open, tap, max_frames, stop, None)
+    spawn_guided(settings, open, tap, max_frames, stop, None)
 }
 
-/// [`spawn`], with the tracker and background told where the drone should be (`prior`).
-pub fn spawn_with_prior(
+/// What the bridge's async side gives the camera thread.
+pub struct Guide {
+    /// Where the drone should be in the next frame.
+    pub prior: SharedPrior,
+    /// The site without the drone (the model's), to refill the reference where a still
+    /// drone was taken in.
+    pub site_background: Option<Arc<SiteBackground>>,
+}
+
+/// [`spawn`], with the tracker and background told where the drone should be and what the
+/// site looks like without it (`guide`).
+pub fn spawn_guided(
     settings: &Settings,
     open: SourceFactory,
     tap: Option<FrameTapFactory>,
     max_frames: Option<u64>,
     stop: Arc<std::sync::atomic::AtomicBool>,
-    prior: Option<SharedPrior>,
+    guide: Option<Guide>,
 ) -> (mpsc::Receiver<VisionEvent>, JoinHandle<()>) {
     // A few frames of slack: the async side takes microseconds per frame, so the queue only
     // fills if it is starved; then the camera thread waits rather than drop frames.
@@ -108,7 +119,11 @@ pub fn spawn_with_prior(
             {
                 return;
             }
-            let mut pipeline = VisionPipeline::new(&vision, &tracking);
+            let (prior, site) = match guide {
+                Some(g) => (Some(g.prior), g.site_background),
+                None => (None, None),
+            };
+            let mut pipeline = VisionPipeline::new(&vision, &tracking).with_site_background(site);
             let mut frames = 0u64;
             let error = loop {
                 if stop.load(std::sync::atomic::Ordering::Relaxed)

@@ -189,7 +189,8 @@ pub fn fly_offline<V: SimVehicle>(
         },
         tlog_error: None,
     };
-    let mut pipeline = VisionPipeline::new(&settings.vision, &settings.tracking);
+    let mut pipeline = VisionPipeline::new(&settings.vision, &settings.tracking)
+        .with_site_background(estimator.site_background());
     let mut core = BridgeCore::new(settings, estimator);
     let mut notifier = crate::link::operator::Notifier::default();
     core.check_source(source.info().width, source.info().height)?;

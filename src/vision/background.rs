@@ -19,6 +19,7 @@ use opencv::imgproc;
 use opencv::prelude::*;
 
 use super::reseed::{fill, ring_spread, Patch, MAX_RING_SPREAD};
+use super::site_background::{fit_band, SiteBackground};
 use crate::blobs::PixelRect;
 
 /// Foreground pixels are learned at this share of the background rate.
@@ -222,24 +223,99 @@ impl Background {
         Ok(Some(g))
     }
 
-    /// Fill the reference under `r` (full-resolution pixels) from its surroundings, at both
-    /// scales (see [`super::reseed`]): for a drone the start-up median took in because it
-    /// held still in every sampled frame. Returns `None` while the reference is still being
-    /// built, `Some(false)`, changing nothing, where the surroundings are textured (an
-    /// interpolation there would be a ghost) or `r` leaves no room for a ring inside the
-    /// image.
-    pub fn reseed(&mut self, r: PixelRect) -> opencv::Result<Option<bool>> {
+    /// Refill the reference under `r` (full-resolution pixels), at both scales: for a drone
+    /// the start-up median took in because it held still in every sampled frame. From the
+    /// `site` background where its band around `r` agrees with the reference (see
+    /// [`super::site_background`]), else by interpolating a smooth ring (see
+    /// [`super::reseed`]). Returns `None` while the reference is still being built,
+    /// `Some(false)`, changing nothing, where neither is sound (a textured ring and no
+    /// matching site background: an interpolation there would be a ghost) or `r` leaves no
+    /// room for a ring inside the image.
+    pub fn reseed(
+        &mut self,
+        r: PixelRect,
+        site: Option<&SiteBackground>,
+    ) -> opencv::Result<Option<bool>> {
         if self.booting {
             return Ok(None);
         }
-        self.reseed_ready(r).map(Some)
-    }
-
-    fn reseed_ready(&mut self, r: PixelRect) -> opencv::Result<bool> {
         let (w, h) = (self.full_u8.cols() as usize, self.full_u8.rows() as usize);
         let Some(p) = Patch::clipped(r.x, r.y, r.w, r.h, w, h) else {
+            return Ok(Some(false));
+        };
+        if let Some(site) = site {
+            if self.fill_from_site(&p, r, site)? {
+                return Ok(Some(true));
+            }
+        }
+        self.fill_from_ring(&p, r).map(Some)
+    }
+
+    fn fill_from_site(
+        &mut self,
+        p: &Patch,
+        r: PixelRect,
+        site: &SiteBackground,
+    ) -> opencv::Result<bool> {
+        let (w, h) = (self.full_u8.cols() as usize, self.full_u8.rows() as usize);
+        let acc = &self.full_acc;
+        let Some(fit) = fit_band(site, p, w, h, |x, y| acc[y * w + x] as f64 / 128.0) else {
             return Ok(false);
         };
+        if !fit.agrees() {
+            tracing::debug!(
+                "background: the site background does not match around the drone's place \
+                 (spread {:.1} grey levels, gain {:.2})",
+                fit.spread,
+                fit.gain
+            );
+            return Ok(false);
+        }
+        let map = |v: u8| (fit.gain * v as f64 + fit.offset).clamp(0.0, 255.0);
+        let fu = self.full_u8.data_bytes_mut()?;
+        for y in p.y..p.y + p.h {
+            for x in p.x..p.x + p.w {
+                let v = map(site.at(x, y));
+                let k = y * w + x;
+                self.full_acc[k] = (v * 128.0).round() as i16;
+                fu[k] = v.round() as u8;
+            }
+        }
+        let (sw, sh) = (self.small_u8.cols(), self.small_u8.rows());
+        if let Some(sr) = scaled_rect(r, self.div, sw, sh) {
+            let d = self.div as usize;
+            let sf = self.small_f.data_typed_mut::<f32>()?;
+            for sy in sr.y as usize..(sr.y + sr.height) as usize {
+                for sx in sr.x as usize..(sr.x + sr.width) as usize {
+                    let (mut sum, mut n) = (0.0, 0.0);
+                    for y in sy * d..((sy + 1) * d).min(h) {
+                        for x in sx * d..((sx + 1) * d).min(w) {
+                            sum += map(site.at(x, y));
+                            n += 1.0;
+                        }
+                    }
+                    if n > 0.0 {
+                        sf[sy * sw as usize + sx] = (sum / n) as f32;
+                    }
+                }
+            }
+            self.small_f
+                .convert_to(&mut self.small_u8, CV_8U, 1.0, 0.0)?;
+        }
+        tracing::debug!(
+            "background: refilled {}x{} px from the site background (gain {:.3}, offset {:+.1}, band spread {:.1})",
+            p.w,
+            p.h,
+            fit.gain,
+            fit.offset,
+            fit.spread
+        );
+        Ok(true)
+    }
+
+    fn fill_from_ring(&mut self, p: &Patch, r: PixelRect) -> opencv::Result<bool> {
+        let w = self.full_u8.cols() as usize;
+        let p = *p;
         // The patch and its ring, as a local plane.
         let (lx, ly, lw, lh) = (p.x - 1, p.y - 1, p.w + 2, p.h + 2);
         let local = Patch {

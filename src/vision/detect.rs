@@ -21,6 +21,7 @@ use super::frame::Frame;
 use super::mask::{validate_polygon, IgnoreMask};
 use super::measure::{measure_roi, MeasureParams, MeasureScratch};
 use super::settings::{DetectMethod, Polarity, VisionSettings};
+use super::site_background::SiteBackground;
 use crate::blobs::{merge_touching, Blob, PixelRect};
 use crate::error::{Error, Result};
 
@@ -166,12 +167,12 @@ impl Detector {
         self.background.as_ref().map(|b| b.full())
     }
 
-    /// Fill the background reference under `r` from its surroundings (a still drone taken
-    /// into it at start-up): `None` before the reference exists, `Some(false)` where it
-    /// cannot be done (textured surroundings).
-    pub fn reseed(&mut self, r: PixelRect) -> Result<Option<bool>> {
+    /// Refill the background reference under `r` (a still drone taken into it at start-up),
+    /// from the `site` background or the surroundings: `None` before the reference exists,
+    /// `Some(false)` where it cannot be done soundly (see [`Background::reseed`]).
+    pub fn reseed(&mut self, r: PixelRect, site: Option<&SiteBackground>) -> Result<Option<bool>> {
         match self.background.as_mut() {
-            Some(bg) => bg.reseed(r).map_err(cv),
+            Some(bg) => bg.reseed(r, site).map_err(cv),
             None => Ok(None),
         }
     }

@@ -23,6 +23,7 @@ pub mod measure;
 pub mod pipeline;
 pub mod reseed;
 pub mod settings;
+pub mod site_background;
 pub mod source;
 
 pub use crate::blobs::{Blob, PixelRect};

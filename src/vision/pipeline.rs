@@ -6,9 +6,11 @@
 use super::detect::Detector;
 use super::frame::Frame;
 use super::settings::VisionSettings;
+use super::site_background::SiteBackground;
 use crate::blobs::Blob;
 use crate::error::Result;
 use crate::tracking::{ImagePrior, TrackObservation, Tracker, TrackerStats, TrackingSettings};
+use std::sync::Arc;
 
 /// The expected place must stay empty of tracks this long before its reference is refilled,
 /// µs (a drone there moves into a track within a few frames).
@@ -26,6 +28,8 @@ pub struct VisionPipeline {
     prior_empty_since: Option<i64>,
     last_reseed_us: Option<i64>,
     reseeds: u64,
+    /// The site without the drone, from the collection flight (the model's).
+    site: Option<Arc<SiteBackground>>,
 }
 
 impl VisionPipeline {
@@ -39,7 +43,15 @@ impl VisionPipeline {
             prior_empty_since: None,
             last_reseed_us: None,
             reseeds: 0,
+            site: None,
         }
+    }
+
+    /// Refill the reference from `site` (the collection flight's view of the site, same
+    /// image size) where a still drone was taken into it.
+    pub fn with_site_background(mut self, site: Option<Arc<SiteBackground>>) -> Self {
+        self.site = site;
+        self
     }
 
     /// How many times the reference was refilled where the drone was expected.
@@ -51,7 +63,8 @@ impl VisionPipeline {
     /// (the start-up median saw it in every sample) and is never detected. When the bridge
     /// knows sharply where the drone is and no track has been there for a while, the
     /// reference under that place is refilled from its surroundings, so whatever is there
-    /// shows again.
+    /// shows again (from the site background where it matches, else interpolated from a
+    /// smooth ring).
     fn reseed_if_absent(&mut self, t_us: i64, prior: Option<&ImagePrior>) -> Result<()> {
         let Some(p) = prior.filter(|p| p.sharp()) else {
             self.prior_empty_since = None;
@@ -71,7 +84,7 @@ impl VisionPipeline {
             .is_none_or(|l| t_us - l >= RESEED_INTERVAL_US);
         if t_us - since >= RESEED_AFTER_US && due {
             let done = match self.detector.as_mut() {
-                Some(det) => det.reseed(p.region())?,
+                Some(det) => det.reseed(p.region(), self.site.as_deref())?,
                 None => None,
             };
             if done == Some(true) {
@@ -240,6 +253,86 @@ mod tests {
         assert!(first.is_some_and(|k| k < 70), "{first:?}");
         // Counter-check: without the prior the still drone stays in the background.
         assert_eq!(run(false), (None, 0));
+    }
+
+    /// A tree line's texture (tens of grey levels from pixel to pixel), grey levels.
+    fn foliage(x: i32, y: i32) -> f32 {
+        let h = (x as i64 * 7919 + y as i64 * 104_729).rem_euclid(61);
+        (80 + h + (x / 5) as i64 % 3 * 25) as f32
+    }
+
+    /// A 480×360 frame of foliage (× `gain`) with a dark disc of radius 6 px at (u, v).
+    fn foliage_frame(
+        k: u64,
+        u: f64,
+        v: f64,
+        gain: f32,
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> Frame {
+        use crate::sim::raster::{rasterize, Shape};
+        use opencv::core::{Mat, Scalar, CV_8UC1};
+        use opencv::prelude::*;
+        use rand_distr::{Distribution, Normal};
+        let (w, h) = (480u32, 360u32);
+        let cov = rasterize(&[Shape::disc(nalgebra::Vector2::new(u, v), 6.0)], w, h, 8);
+        let noise = Normal::new(0.0f32, 2.0).unwrap();
+        let mut m =
+            Mat::new_rows_cols_with_default(h as i32, w as i32, CV_8UC1, Scalar::all(0.0)).unwrap();
+        let buf = m.data_bytes_mut().unwrap();
+        for y in 0..h as i32 {
+            for x in 0..w as i32 {
+                let a = cov.at(x, y);
+                let val = foliage(x, y) * gain * (1.0 - a) + 20.0 * a + noise.sample(rng);
+                buf[(y as u32 * w + x as u32) as usize] = val.round().clamp(0.0, 255.0) as u8;
+            }
+        }
+        Frame::new(k as i64 * 40_000, k, m).unwrap()
+    }
+
+    #[test]
+    fn a_drone_hovering_in_front_of_trees_is_found_from_the_site_background() {
+        use rand::SeedableRng;
+        // The collection flight's view, a little darker than today's.
+        let site = |shift: i32| {
+            let px = (0..360)
+                .flat_map(|y| (0..480).map(move |x| (foliage(x + shift, y) * 0.95).round() as u8))
+                .collect();
+            Arc::new(SiteBackground::new(480, 360, px).unwrap())
+        };
+        let run = |site: Option<Arc<SiteBackground>>| {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
+            let mut pipe =
+                VisionPipeline::new(&VisionSettings::default(), &TrackingSettings::default())
+                    .with_site_background(site);
+            let mut first = None;
+            for k in 0..120u64 {
+                let f = foliage_frame(k, 240.3, 150.7, 1.0, &mut rng);
+                let prior = ImagePrior {
+                    t_us: f.t_us,
+                    u: 240.0,
+                    v: 151.0,
+                    radius_px: 8.0,
+                    ln_area: Some(((std::f64::consts::PI * 36.0).ln(), 0.15)),
+                    span_px: 12.0,
+                };
+                let o = pipe.process_with(&f, Some(&prior)).unwrap();
+                if let (Some(o), None) = (o, first) {
+                    assert!(
+                        (o.u - 240.3).abs() < 1.0 && (o.v - 150.7).abs() < 1.0,
+                        "{o:?}"
+                    );
+                    first = Some(k);
+                }
+            }
+            (first, pipe.reseeds())
+        };
+        let (first, reseeds) = run(Some(site(0)));
+        assert_eq!(reseeds, 1);
+        assert!(first.is_some_and(|k| k < 70), "{first:?}");
+        // Counter-checks: the smooth-ring fill refuses foliage, and a site background from
+        // a camera that has since moved by 2 px is not used.
+        assert_eq!(run(None), (None, 0));
+        assert_eq!(run(Some(site(2))), (None, 0));
     }
 
     #[test]

@@ -9,6 +9,7 @@
 use std::sync::{Arc, Mutex, OnceLock};
 
 use groundcam::app::replay::{replay, ReplayJob, VideoStart};
+use groundcam::app::run::estimator_for;
 use groundcam::app::sim::{simulate, LandingClock};
 use groundcam::config::Settings;
 use groundcam::sim::video::write_source_mjpg;
@@ -19,6 +20,7 @@ use groundcam::sitl::scenario::Scenario;
 use groundcam::sitl::vehicle::{run_offline, write_tlog};
 use groundcam::sitl::world::{Timing, World, WorldSource};
 use groundcam::telemetry::tlog::{read_file, TlogSlice};
+use groundcam::vision::site_background::SiteBackground;
 
 /// How long the replayed log runs before the video starts, s: time for the bridge to see the
 /// vehicle's heartbeat and a good fix, and to read the EKF origin, before the first frame.
@@ -105,6 +107,24 @@ fn sim_short_then_replay_of_a_generated_log() {
     let landing = records(&out.join("landing.tlog"));
     assert!(landing > 100, "{landing} records");
     assert!(out.join("collect/telemetry.tlog").exists());
+    // The collection left the site without the drone, and training kept it beside the model;
+    // one of another size than the model's images (another camera) is refused at load.
+    let bg = SiteBackground::load(&out.join("collect/background.png")).unwrap();
+    assert_eq!(
+        SiteBackground::load(&out.join("model.background.png")).unwrap(),
+        bg
+    );
+    let model = dir.path().join("other.json");
+    std::fs::copy(out.join("model.json"), &model).unwrap();
+    SiteBackground::new(64, 48, vec![128; 64 * 48])
+        .unwrap()
+        .save(&dir.path().join("other.background.png"))
+        .unwrap();
+    let e = estimator_for(&model, &settings).err().unwrap().to_string();
+    assert!(
+        e.contains("other.background.png") && e.contains("64x48") && !e.contains('\n'),
+        "{e}"
+    );
 
     // --- replay: the flight's telemetry as a tlog, the landing's video as a file ---
     // The log is what a ground station recorded from a few seconds before the video on: it

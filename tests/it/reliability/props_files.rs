@@ -143,6 +143,7 @@ fn csv_case(seed: u64) -> Result<&'static str, String> {
         },
         describe: "fuzz".into(),
         labelled_here: false,
+        background: None,
     };
     let out = dir.path().join("m.json");
     match train_and_save(
