@@ -271,7 +271,7 @@ impl Background {
             );
             return Ok(false);
         }
-        let map = |v: u8| (fit.gain * v as f64 + fit.offset).clamp(0.0, 255.0);
+        let map = |v: u8| (fit.gain * v as f64).clamp(0.0, 255.0);
         let fu = self.full_u8.data_bytes_mut()?;
         for y in p.y..p.y + p.h {
             for x in p.x..p.x + p.w {
@@ -303,11 +303,10 @@ impl Background {
                 .convert_to(&mut self.small_u8, CV_8U, 1.0, 0.0)?;
         }
         tracing::debug!(
-            "background: refilled {}x{} px from the site background (gain {:.3}, offset {:+.1}, band spread {:.1})",
+            "background: refilled {}x{} px from the site background (gain {:.3}, band spread {:.1})",
             p.w,
             p.h,
             fit.gain,
-            fit.offset,
             fit.spread
         );
         Ok(true)

@@ -70,9 +70,11 @@ impl VisionPipeline {
             self.prior_empty_since = None;
             return Ok(());
         };
+        // Only a track that can be the drone holds the place: swaying foliage beside it
+        // keeps tracks there whose size the prior does not admit.
         let occupied = self.tracker.tracks().iter().any(|t| {
             let q = t.kf.position();
-            (q.x - p.u).hypot(q.y - p.v) <= p.radius_px + t.size_px()
+            p.admits(q.x, q.y, t.area, t.size_px())
         });
         if occupied {
             self.prior_empty_since = None;
@@ -266,7 +268,7 @@ mod tests {
         k: u64,
         u: f64,
         v: f64,
-        gain: f32,
+        sway: bool,
         rng: &mut rand_chacha::ChaCha8Rng,
     ) -> Frame {
         use crate::sim::raster::{rasterize, Shape};
@@ -275,6 +277,9 @@ mod tests {
         use rand_distr::{Distribution, Normal};
         let (w, h) = (480u32, 360u32);
         let cov = rasterize(&[Shape::disc(nalgebra::Vector2::new(u, v), 6.0)], w, h, 8);
+        // A bright branch swaying beside the drone, three times its width.
+        let bx = u + 27.0 + 3.0 * (k as f64 * std::f64::consts::TAU / 25.0).sin();
+        let branch = rasterize(&[Shape::disc(nalgebra::Vector2::new(bx, v), 9.0)], w, h, 8);
         let noise = Normal::new(0.0f32, 2.0).unwrap();
         let mut m =
             Mat::new_rows_cols_with_default(h as i32, w as i32, CV_8UC1, Scalar::all(0.0)).unwrap();
@@ -282,7 +287,9 @@ mod tests {
         for y in 0..h as i32 {
             for x in 0..w as i32 {
                 let a = cov.at(x, y);
-                let val = foliage(x, y) * gain * (1.0 - a) + 20.0 * a + noise.sample(rng);
+                let b = if sway { branch.at(x, y) } else { 0.0 };
+                let bg = foliage(x, y) * (1.0 - b) + 230.0 * b;
+                let val = bg * (1.0 - a) + 20.0 * a + noise.sample(rng);
                 buf[(y as u32 * w + x as u32) as usize] = val.round().clamp(0.0, 255.0) as u8;
             }
         }
@@ -299,14 +306,14 @@ mod tests {
                 .collect();
             Arc::new(SiteBackground::new(480, 360, px).unwrap())
         };
-        let run = |site: Option<Arc<SiteBackground>>| {
+        let run = |site: Option<Arc<SiteBackground>>, sway: bool| {
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
             let mut pipe =
                 VisionPipeline::new(&VisionSettings::default(), &TrackingSettings::default())
                     .with_site_background(site);
             let mut first = None;
             for k in 0..120u64 {
-                let f = foliage_frame(k, 240.3, 150.7, 1.0, &mut rng);
+                let f = foliage_frame(k, 240.3, 150.7, sway, &mut rng);
                 let prior = ImagePrior {
                     t_us: f.t_us,
                     u: 240.0,
@@ -326,13 +333,17 @@ mod tests {
             }
             (first, pipe.reseeds())
         };
-        let (first, reseeds) = run(Some(site(0)));
+        let (first, reseeds) = run(Some(site(0)), false);
         assert_eq!(reseeds, 1);
         assert!(first.is_some_and(|k| k < 70), "{first:?}");
+        // A branch swaying beside the drone keeps a track there, but not one of the drone's
+        // size: the place still counts as empty, and the drone is found.
+        let (first, reseeds) = run(Some(site(0)), true);
+        assert!(reseeds >= 1 && first.is_some_and(|k| k < 80), "{first:?}");
         // Counter-checks: the smooth-ring fill refuses foliage, and a site background from
         // a camera that has since moved by 2 px is not used.
-        assert_eq!(run(None), (None, 0));
-        assert_eq!(run(Some(site(2))), (None, 0));
+        assert_eq!(run(None, false), (None, 0));
+        assert_eq!(run(Some(site(2)), false), (None, 0));
     }
 
     #[test]

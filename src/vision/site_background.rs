@@ -8,7 +8,7 @@
 //! same place without it: the collection flight moves the drone all over the site, so no
 //! pixel sees it in most of the sampled frames, and their median is the site as the camera
 //! sees it. `collect` writes it into the session, `train` keeps it beside the model, and the
-//! bridge fills the patch from it, mapped onto today's light by a gain and offset fitted on
+//! bridge fills the patch from it, mapped onto today's light by an exposure gain fitted on
 //! the band around the patch, and only where that band agrees with it within the sensor's
 //! noise (a camera moved since the collection does not, and then nothing is changed).
 
@@ -111,21 +111,23 @@ impl SiteBackground {
     }
 }
 
-/// Gain and offset taking the site background onto a reference image over a band.
+/// The exposure gain taking the site background onto a reference image over a band.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BandFit {
-    /// reference ≈ gain · site + offset (grey levels).
+    /// reference ≈ gain · site (grey levels).
     pub gain: f64,
-    pub offset: f64,
     /// Robust spread (1.4826 × median absolute residual) of the band about the fit, grey
     /// levels.
     pub spread: f64,
 }
 
-/// Fit `reference(x, y)` (grey levels) ≈ gain · `site` + offset on the band of
-/// [`BAND_PX`] pixels around `p` (full-resolution pixels; the band is clipped to the image),
-/// with one refit after dropping residuals beyond 3 robust σ. `None` when the band is too
-/// small, the site is flat there, or its size is not the reference's.
+/// Fit `reference(x, y)` (grey levels) ≈ gain · `site` on the band of [`BAND_PX`] pixels
+/// around `p` (full-resolution pixels; the band is clipped to the image), with one refit
+/// after dropping residuals beyond 3 robust σ. A gain alone, as the detector follows an
+/// exposure step ([`super::background::Background::follow_exposure_step`]): a free offset
+/// as well is ill-determined on a band of nearly one grey level (sky), and a level one grey
+/// level off inside the patch moves a small drone's measured area by several per cent.
+/// `None` when the band is too small or dark, or the site's size is not the reference's.
 pub fn fit_band(
     site: &SiteBackground,
     p: &Patch,
@@ -147,39 +149,26 @@ pub fn fit_band(
         .filter(|&(x, y)| !inside(x, y))
         .map(|(x, y)| (site.at(x, y) as f64, reference(x, y)))
         .collect();
-    if pairs.len() < 16 {
-        return None;
-    }
-    let fit = |keep: &dyn Fn(&(f64, f64)) -> bool| -> Option<(f64, f64)> {
-        let (mut n, mut sx, mut sy, mut sxx, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    let fit = |keep: &dyn Fn(&(f64, f64)) -> bool| -> Option<f64> {
+        let (mut n, mut ss, mut sr) = (0usize, 0.0, 0.0);
         for q in pairs.iter().filter(|q| keep(q)) {
-            n += 1.0;
-            sx += q.0;
-            sy += q.1;
-            sxx += q.0 * q.0;
-            sxy += q.0 * q.1;
+            n += 1;
+            ss += q.0 * q.0;
+            sr += q.0 * q.1;
         }
-        let var = n * sxx - sx * sx;
-        // A flat band (sky) fixes the offset but not the gain: take the gain as 1 there.
-        let gain = if var > n * n * 4.0 {
-            (n * sxy - sx * sy) / var
-        } else {
-            1.0
-        };
-        (n >= 16.0).then(|| (gain, (sy - gain * sx) / n))
+        (n >= 16 && ss > 0.0).then(|| sr / ss)
     };
-    let spread_of = |g: f64, o: f64| {
-        let mut r: Vec<f64> = pairs.iter().map(|q| (q.1 - g * q.0 - o).abs()).collect();
+    let spread_of = |g: f64| {
+        let mut r: Vec<f64> = pairs.iter().map(|q| (q.1 - g * q.0).abs()).collect();
         let mid = r.len() / 2;
         1.4826 * *r.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1
     };
-    let (g, o) = fit(&|_| true)?;
-    let s = spread_of(g, o).max(0.5);
-    let (gain, offset) = fit(&|q| (q.1 - g * q.0 - o).abs() <= 3.0 * s)?;
+    let g = fit(&|_| true)?;
+    let s = spread_of(g).max(0.5);
+    let gain = fit(&|q| (q.1 - g * q.0).abs() <= 3.0 * s)?;
     Some(BandFit {
         gain,
-        offset,
-        spread: spread_of(gain, offset),
+        spread: spread_of(gain),
     })
 }
 

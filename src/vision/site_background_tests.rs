@@ -83,16 +83,21 @@ fn the_band_finds_the_exposure_change_and_refuses_a_moved_camera() {
         w: 8,
         h: 6,
     };
-    // Today's light: 8 % brighter and 3 levels of offset; the drone inside the patch.
-    let today = |x: usize, y: usize| 1.08 * texture(x, y) as f64 + 3.0;
+    // Today's light: 8 % brighter; the drone inside the patch.
+    let today = |x: usize, y: usize| 1.08 * texture(x, y) as f64;
     let f = fit_band(&site, &p, w, h, today).expect("fit");
-    assert!(
-        (f.gain - 1.08).abs() < 1e-6 && (f.offset - 3.0).abs() < 1e-4,
-        "{f:?}"
-    );
+    assert!((f.gain - 1.08).abs() < 1e-9, "{f:?}");
     assert!(f.agrees());
+    // A drone-sized patch of today's band off the site (an object parked on it since)
+    // is outvoted by the rest of the band.
+    let parked = |x: usize, y: usize| match (x, y) {
+        (22..=24, 12..=14) => 20.0,
+        _ => today(x, y),
+    };
+    let f = fit_band(&site, &p, w, h, parked).expect("fit");
+    assert!((f.gain - 1.08).abs() < 1e-3 && f.agrees(), "{f:?}");
     // The same light with the camera moved by two pixels: the texture no longer lines up.
-    let moved = |x: usize, y: usize| 1.08 * texture(x + 2, y) as f64 + 3.0;
+    let moved = |x: usize, y: usize| 1.08 * texture(x + 2, y) as f64;
     let f = fit_band(&site, &p, w, h, moved).expect("fit");
     assert!(!f.agrees(), "{f:?}");
     // A background of another size is not fitted at all.
