@@ -61,7 +61,8 @@ pub enum Command {
 
 #[derive(Debug, Args)]
 pub struct SimArgs {
-    /// Scenario: a TOML file (sitl/scenarios/NAME.toml) or an embedded name (default, short).
+    /// Scenario: a TOML file or an embedded name (default, short, northwest, short-birds,
+    /// short-foliage-restart: the files of sitl/scenarios/).
     #[arg(long, value_name = "FILE|NAME")]
     pub scenario: Option<String>,
     /// Output folder (default: sim-out/NAME).

@@ -189,7 +189,8 @@ pub struct FrameBox {
 }
 
 impl Scenario {
-    /// An embedded scenario by name (`default`, `short`).
+    /// An embedded scenario by name (`default`, `short`, `northwest`, `short-birds`,
+    /// `short-foliage-restart`: the files of `sitl/scenarios/`).
     pub fn embedded(name: &str) -> Option<Scenario> {
         EMBEDDED.iter().find(|(n, _)| *n == name).map(|(n, text)| {
             Scenario::from_toml_str(text, &format!("<embedded sitl/scenarios/{n}.toml>"))
