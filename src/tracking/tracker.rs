@@ -346,22 +346,29 @@ impl Tracker {
                 p.distance(ba.u, ba.v).total_cmp(&p.distance(bb.u, bb.v))
             })
             .map(|t| t.id);
-        let primary = self.primary().map(|t| (t.blob.is_some(), fits(t)));
+        let primary = self
+            .primary()
+            .map(|t| (t.blob.is_some(), fits(t), t.misses));
         match primary {
-            Some((true, false)) => self.prior_misfits += 1,
-            Some((_, true)) => self.prior_misfits = 0,
+            Some((true, false, _)) => self.prior_misfits += 1,
+            Some((_, true, _)) => self.prior_misfits = 0,
             _ => {}
         }
         let replace = match primary {
             None => true,
+            // Coasting: the drone is not detectable where the primary predicts it. A
+            // candidate with the evidence, at the expected place and size, takes over after
+            // as many frames as a misfit needs (a drone lost in merged clutter reappears
+            // beside a prediction that drifted with the clutter's motion).
+            Some((false, _, misses)) => misses >= PRIOR_MISFIT_FRAMES,
             Some(_) => self.prior_misfits >= PRIOR_MISFIT_FRAMES,
         };
         match (replace, best) {
             (true, Some(id)) => self.set_primary(id),
-            // A sharp prior says the drone is not where the primary is: it stops being the
-            // drone, whether or not another track can take over (when the prior later goes
-            // vague, a track must earn the primary again).
-            (true, None) if primary.is_some() && p.sharp() => {
+            // A sharp prior says the drone is not where the measured primary is: it stops
+            // being the drone, whether or not another track can take over (when the prior
+            // later goes vague, a track must earn the primary again).
+            (true, None) if matches!(primary, Some((true, ..))) && p.sharp() => {
                 self.primary = None;
                 self.prior_misfits = 0;
             }

@@ -433,3 +433,33 @@ fn a_bird_crossing_next_to_the_drone_never_takes_the_primary_with_a_prior() {
             .is_none_or(|t| t.id == id || (t.kf.position().y - d.v).abs() < 5.0));
     }
 }
+
+#[test]
+fn a_coasting_primary_yields_to_the_drone_found_at_the_prior() {
+    let s = TrackingSettings::default();
+    let mut tr = Tracker::new(&s);
+    for k in 0..30 {
+        let d = drone_at(k);
+        let p = prior_at(k * DT, d.u, d.v, 400.0, 15.0);
+        tr.update_with(k * DT, k as u64, &[d], Some(&p));
+    }
+    let id = tr.primary().unwrap().id;
+    // The primary's blob is gone (its prediction drifts on with the velocity it had) and
+    // the drone, hovering, shows 40 px below where it predicts, where the prior puts it.
+    let hover = |k: i64| blob(320.0 + 0.2 * (k as f64).sin(), 340.0, 400.0);
+    let mut first = None;
+    for k in 30..30 + s.max_misses as i64 + 10 {
+        let p = prior_at(k * DT, 320.0, 340.0, 400.0, 15.0);
+        if let Some(o) = tr.update_with(k * DT, k as u64, &[hover(k)], Some(&p)) {
+            assert_ne!(o.track, id);
+            first.get_or_insert(k);
+        }
+    }
+    // The new track takes over once it has the primary's evidence (hits), not only when
+    // the coasting primary has used up all its misses.
+    let first = first.expect("the drone is reported");
+    assert!(
+        first < 30 + s.max_misses as i64,
+        "first report at frame {first}"
+    );
+}
