@@ -2,7 +2,8 @@
 //!
 //! Pipeline (DESIGN.md §1): frame source → detector → 2D tracker → features → regressor
 //! (site NED + per-axis σ) → 3D smoother → MAVLink bridge. The stages between the frame source
-//! and the bridge are pure; only `app` and the I/O edges touch files, sockets and clocks.
+//! and the bridge are pure; only `app`, `workflow` and the I/O edges touch files, sockets
+//! and clocks.
 
 pub mod app;
 pub mod blobs;
@@ -27,5 +28,6 @@ pub mod synth;
 pub mod telemetry;
 pub mod tracking;
 pub mod vision;
+pub mod workflow;
 
 pub use error::{Error, Result};

@@ -8,13 +8,13 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use crate::app::train_video::align_frames;
 use crate::config::Settings;
 use crate::error::{Error, Result};
 use crate::features::{read_session_features, FeatureRow, FeatureTable};
 use crate::regress::model_file::ImageSize;
 use crate::session::{SessionInfo, SessionPaths};
 use crate::telemetry::labels::labels_from_tlog;
+use crate::workflow::video_training::align_frames;
 
 /// How far the guessed start is from the truth, seconds.
 pub const GUESSES_S: [f64; 7] = [0.0, 2.3, -5.0, 9.0, -14.0, 21.0, 29.0];

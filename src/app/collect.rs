@@ -19,7 +19,6 @@ use std::time::Duration;
 
 use opencv::prelude::*;
 
-use crate::app::run::source_factory;
 use crate::bridge::vision_thread::{self, FrameTapFactory, VisionEvent};
 use crate::cli::CollectArgs;
 use crate::clock::{SharedClock, SystemClock};
@@ -32,6 +31,7 @@ use crate::telemetry::labels::LabelExtractor;
 use crate::telemetry::{TlogRecord, TlogWriter};
 use crate::vision::capture::quiet_opencv_logging;
 use crate::vision::site_background::{self, BackgroundRecorder, Sampler};
+use crate::workflow::io::source_factory;
 
 /// Totals of a session.
 #[derive(Debug, Default)]
@@ -166,7 +166,7 @@ pub fn run(args: &CollectArgs, settings: &Settings) -> anyhow::Result<()> {
     let url = LinkUrl::parse(&args.mavlink).map_err(Error::from)?;
     // An unreadable video is bad input, refused before any file is created.
     if let Some(v) = &args.video {
-        crate::app::run::check_video(v)?;
+        crate::workflow::io::check_video(v)?;
     }
     let created = !args.out.exists();
     let paths = prepare(&args.out)?;

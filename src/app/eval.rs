@@ -5,15 +5,15 @@ use std::time::Instant;
 
 use serde_json::{json, Map, Value};
 
-use crate::app::progress::Step;
-use crate::app::report::{metrics_header, metrics_row};
-use crate::app::train::{fit_rows, split_label};
 use crate::cli::EvalArgs;
 use crate::config::Settings;
 use crate::features::{read_features, FeatureTable};
 use crate::regress::metrics::Metrics;
 use crate::regress::model_file::ModelFile;
 use crate::regress::{score, split, validation_split, RegressorKind};
+use crate::workflow::progress::Step;
+use crate::workflow::report::{metrics_header, metrics_row};
+use crate::workflow::training::{fit_rows, split_label};
 
 /// Run `eval`.
 pub fn run(args: &EvalArgs, settings: &Settings) -> anyhow::Result<()> {
@@ -98,7 +98,7 @@ pub fn compare_rows(
     table: &FeatureTable,
     split_kind: crate::regress::settings::SplitKind,
 ) -> crate::Result<Vec<CompareRow>> {
-    crate::app::train::check_enough_rows(table, &[split_kind], settings)?;
+    crate::workflow::training::check_enough_rows(table, &[split_kind], settings)?;
     let s = validation_split(split_kind, &table.times(), &settings.training);
     let obs = split::pick(&table.observations(), &s.validation);
     let labels = split::pick(&table.labels(), &s.validation);

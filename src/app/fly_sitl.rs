@@ -20,7 +20,6 @@ use std::time::Duration;
 
 use crate::app::fly_sitl_io::{self as io, SessionRecorder};
 use crate::app::fly_sitl_report::{print_report, FlyReport};
-use crate::app::run::{connect, estimator_for, site_point};
 use crate::bridge::run::{run_bridge, BridgeOptions, BridgeReport};
 use crate::bridge::vision_thread::{SourceFactory, VisionEvent};
 use crate::cli::FlySitlArgs;
@@ -43,6 +42,8 @@ use crate::sitl::live_world::{
 use crate::sitl::world::World;
 use crate::telemetry::TlogWriter;
 use crate::vision::FrameSource;
+use crate::workflow::io::connect;
+use crate::workflow::model::{estimator_for, site_point};
 
 /// Everything the loop holds.
 struct Ctx {
@@ -137,9 +138,9 @@ impl Ctx {
 /// `train --session DIR` with the `best` regressor and the time-blocked split; the training
 /// report comes back as text.
 fn train(session: &Path, model: &Path, settings: &Settings) -> Result<String> {
-    let input = crate::app::train::session_input(session, None, None, settings)?;
+    let input = crate::workflow::training::session_input(session, None, None, settings)?;
     let mut log = Vec::new();
-    crate::app::train::train_and_save(
+    crate::workflow::training::train_and_save(
         &input,
         RegressorKind::Best,
         SplitKind::Blocked,

@@ -15,16 +15,13 @@ pub mod fly_sitl;
 pub mod fly_sitl_io;
 pub mod fly_sitl_report;
 pub mod plots;
-pub mod progress;
 pub mod replay;
-pub mod report;
 pub mod run;
 pub mod signals;
 pub mod sim;
 pub mod sitl_run;
 pub mod synth;
 pub mod train;
-pub mod train_video;
 
 use crate::cli::{BenchKind, Cli, Command};
 use crate::config::Settings;

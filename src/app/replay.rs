@@ -10,7 +10,6 @@ use std::sync::{Arc, Mutex};
 
 use serde::Serialize;
 
-use crate::app::run::{estimator_for, site_point};
 use crate::app::sitl_run::{fly_bridge, FlightSetup};
 use crate::bridge::vision_thread::SourceFactory;
 use crate::cli::ReplayArgs;
@@ -25,6 +24,7 @@ use crate::sitl::replay::{ReplayOptions, TlogReplay};
 use crate::sitl::score::{score, RunScore, ScoreInput};
 use crate::vision::capture::{quiet_opencv_logging, FileOptions, FileSource};
 use crate::vision::FrameSource;
+use crate::workflow::model::{estimator_for, site_point};
 
 /// The `--json` object (DESIGN.md §4 fields at the top).
 #[derive(Debug, Clone, Serialize)]

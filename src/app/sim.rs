@@ -21,8 +21,6 @@ use nalgebra::Vector3;
 use serde::Serialize;
 
 use crate::app::plots::{write_plots, PlotData};
-use crate::app::progress::Step;
-use crate::app::run::{estimator_for, site_point};
 use crate::app::sitl_run::{fly_bridge, FlightSetup};
 use crate::bridge::core::FrameDecision;
 use crate::bridge::run::BridgeReport;
@@ -47,6 +45,8 @@ use crate::sitl::vehicle::{run_offline, write_tlog};
 use crate::sitl::world::{FrameTruth, Timing, World, WorldSource};
 use crate::vision::site_background::Recording;
 use crate::vision::{FrameSource, VisionPipeline};
+use crate::workflow::model::{estimator_for, site_point};
+use crate::workflow::progress::Step;
 
 /// Everything a sim run measured (the `--json` object; DESIGN.md §4 fields at the top).
 #[derive(Debug, Clone, Serialize)]
@@ -192,8 +192,8 @@ pub fn simulate(
     let session_dir = out_dir.join("collect");
     let (frames, tracked) = record_collection(&world, &collect, settings, &session_dir)?;
     let model_path = out_dir.join("model.json");
-    let input = crate::app::train::session_input(&session_dir, None, None, settings)?;
-    let model = crate::app::train::train_and_save(
+    let input = crate::workflow::training::session_input(&session_dir, None, None, settings)?;
+    let model = crate::workflow::training::train_and_save(
         &input,
         RegressorKind::Best,
         SplitKind::Blocked,
@@ -411,7 +411,7 @@ fn record_collection(
     .save(&paths.info())?;
     let mut pipeline = VisionPipeline::new(&settings.vision, &settings.tracking);
     let mut writer = FeatureWriter::create(&paths.features(), true, false)?;
-    let bar = crate::app::progress::bar(info.frame_count.unwrap_or(0), "collection flight");
+    let bar = crate::workflow::progress::bar(info.frame_count.unwrap_or(0), "collection flight");
     let mut recording = Recording::new(&mut source);
     let s = crate::app::detect::run_detect(
         &mut recording,

@@ -67,7 +67,8 @@ pub fn fly_bridge<V: SimVehicle>(
             .ok_or_else(|| Error::Runtime("simulated vehicle has no socket address".into()))?
             .port();
         let url = LinkUrl::parse(&format!("udpout:127.0.0.1:{port}"))?;
-        let (link, session) = crate::app::run::connect(url, settings, clock.clone(), setup.site)?;
+        let (link, session) =
+            crate::workflow::io::connect(url, settings, clock.clone(), setup.site)?;
         let interrupted = std::sync::atomic::AtomicBool::new(false);
         let camera_clock = crate::app::signals::InterruptibleClock::shared(clock.clone());
         let bridge = run_bridge(

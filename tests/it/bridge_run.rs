@@ -7,7 +7,6 @@ use std::time::{Duration, Instant};
 
 use crate::common;
 use crate::common::fake_autopilot::{ApTransport, FakeAutopilot, FakeAutopilotConfig, VehicleFix};
-use groundcam::app::run::source_factory;
 use groundcam::bridge::{run_bridge, BridgeOptions, Estimator};
 use groundcam::clock::{SharedClock, SystemClock};
 use groundcam::config::Settings;
@@ -19,6 +18,7 @@ use groundcam::regress::{fit, RegressorKind, TrainData};
 use groundcam::sim::{TestFlight, TestFlightSpec};
 use groundcam::vision::capture::{FileOptions, FileSource};
 use groundcam::vision::{FrameSource, VisionPipeline};
+use groundcam::workflow::io::source_factory;
 use nalgebra::Vector3;
 
 const ORIGIN: (f64, f64, f64) = (47.397_741_9, 8.545_593_8, 488.0);

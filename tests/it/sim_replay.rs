@@ -9,7 +9,6 @@
 use std::sync::{Arc, Mutex, OnceLock};
 
 use groundcam::app::replay::{replay, ReplayJob, VideoStart};
-use groundcam::app::run::estimator_for;
 use groundcam::app::sim::{simulate, LandingClock};
 use groundcam::config::Settings;
 use groundcam::sim::video::write_source_mjpg;
@@ -21,6 +20,7 @@ use groundcam::sitl::vehicle::{run_offline, write_tlog};
 use groundcam::sitl::world::{Timing, World, WorldSource};
 use groundcam::telemetry::tlog::{read_file, TlogSlice};
 use groundcam::vision::site_background::SiteBackground;
+use groundcam::workflow::model::estimator_for;
 
 /// How long the replayed log runs before the video starts, s: time for the bridge to see the
 /// vehicle's heartbeat and a good fix, and to read the EKF origin, before the first frame.

@@ -5,7 +5,6 @@
 use std::io::Cursor;
 use std::sync::OnceLock;
 
-use groundcam::app::train::{train_and_save, TrainInput};
 use groundcam::config::Settings;
 use groundcam::features::{read_features, read_session_features, write_features};
 use groundcam::regress::model_file::{ImageSize, ModelFile};
@@ -17,6 +16,7 @@ use groundcam::sitl::vehicle::run_offline;
 use groundcam::synth::{synthesise, Noise, SynthSpec};
 use groundcam::telemetry::labels::{LabelExtractor, LabelSettings};
 use groundcam::telemetry::{TlogReader, TlogSlice};
+use groundcam::workflow::training::{train_and_save, TrainInput};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

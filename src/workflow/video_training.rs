@@ -1,12 +1,10 @@
-//! `train --video V --tlog T`: a video recorded separately from the telemetry. The vision
-//! front end runs over the video as fast as it decodes, the labels come from the log, and the
-//! two clocks are tied by `--video-start` (UNIX s) or `--time-offset` (seconds after the log's
-//! first record, as `replay` reads it), or estimated (`--align auto`).
+//! Training input from a video recorded separately from the telemetry (`train --video V
+//! --tlog T`). The vision front end runs over the video as fast as it decodes, the labels come
+//! from the log, and the two clocks are tied by `--video-start` (UNIX s) or `--time-offset`
+//! (seconds after the log's first record, as `replay` reads it), or estimated (`--align auto`).
 
 use std::path::Path;
 
-use crate::app::train::TrainInput;
-use crate::cli::TrainArgs;
 use crate::config::Settings;
 use crate::error::{Error, Result};
 use crate::features::{FeatureRow, FeatureTable};
@@ -17,6 +15,7 @@ use crate::telemetry::labels::{labels_from_tlog, LabelSettings, LabelTrack};
 use crate::vision::capture::{quiet_opencv_logging, FileOptions, FileSource};
 use crate::vision::site_background::{BackgroundRecorder, Sampler, SiteBackground};
 use crate::vision::{FrameSource, VisionPipeline};
+use crate::workflow::training::TrainInput;
 
 /// Every tracked frame of the video (t = file position, seconds), its image size and the
 /// site background (the median of frames sampled over it; `None` for a short video).
@@ -27,7 +26,7 @@ pub fn detect_video(
     quiet_opencv_logging();
     let mut src = FileSource::open(path, FileOptions::default()).map_err(Error::from)?;
     let info = src.info().clone();
-    let bar = crate::app::progress::bar(info.frame_count.unwrap_or(0), "detecting");
+    let bar = crate::workflow::progress::bar(info.frame_count.unwrap_or(0), "detecting");
     let mut pipe = VisionPipeline::new(&settings.vision, &settings.tracking);
     let mut rows = Vec::new();
     let (mut sampler, mut recorder) = (Sampler::default(), BackgroundRecorder::new());
@@ -141,10 +140,26 @@ pub fn describe_alignment(a: &Alignment) -> String {
     )
 }
 
+/// The video, its telemetry log and how their clocks are tied (`train --video`'s options).
+pub struct VideoArgs<'a> {
+    pub video: &'a Path,
+    pub tlog: &'a Path,
+    /// Vehicle system id whose telemetry labels the frames (default: the only vehicle).
+    pub system: Option<u8>,
+    /// UNIX time (s) at which the video's first frame was captured (`--video-start`).
+    pub video_start: Option<f64>,
+    /// The video's first frame was captured this many seconds after the log's first record
+    /// of the labelled vehicle (`--time-offset`).
+    pub time_offset: Option<f64>,
+    /// Estimate the video-to-log offset from the data (`--align auto`).
+    pub align: bool,
+    /// Half-width of the search around a given start/offset, seconds (`--align-window`).
+    pub align_window: f64,
+}
+
 /// Build the labelled training input.
-pub fn video_input(args: &TrainArgs, settings: &Settings) -> Result<TrainInput> {
-    let video = args.video.as_ref().expect("clap: --video");
-    let tlog = args.tlog.as_ref().expect("clap: --tlog requires --video");
+pub fn video_input(args: &VideoArgs, settings: &Settings) -> Result<TrainInput> {
+    let (video, tlog) = (args.video, args.tlog);
     let (frames, image, background) = detect_video(video, settings)?;
     if frames.rows.is_empty() {
         return Err(Error::bad_input(
@@ -161,13 +176,13 @@ pub fn video_input(args: &TrainArgs, settings: &Settings) -> Result<TrainInput> 
             first_record_s(tlog, labels.stats.system_id)
         })?),
     };
-    let (offset, how) = match (&args.align, given) {
-        (None, Some(o)) => (o, "as given".to_string()),
-        (None, None) => return Err(Error::Usage(
+    let (offset, how) = match (args.align, given) {
+        (false, Some(o)) => (o, "as given".to_string()),
+        (false, None) => return Err(Error::Usage(
             "tie the video to the log: give --video-start UNIX_S, --time-offset S or --align auto"
                 .into(),
         )),
-        (Some(_), _) => {
+        (true, _) => {
             let window = match given {
                 Some(o) => (o - args.align_window, o + args.align_window),
                 None => {
