@@ -364,19 +364,18 @@ mod tests {
             px[k % n] = 0; // the drone, elsewhere each time
             (8, 6, px)
         };
-        for k in 0..BACKGROUND_REWRITE_EVERY.max(MIN_SAMPLES) {
+        // A rewrite is due at the 8th sample (too few for a median) and at the 16th.
+        for k in 0..2 * BACKGROUND_REWRITE_EVERY.max(MIN_SAMPLES) {
             tx.send(frame(k)).unwrap();
         }
-        // A killed session keeps what the last rewrite wrote: wait for it without a sleep
-        // as synchronisation (the writer rewrites every few samples on its own thread).
-        let mut k = BACKGROUND_REWRITE_EVERY.max(MIN_SAMPLES);
+        // A killed session keeps what the last rewrite wrote: the file appears while the
+        // flight goes on (the sender is still open). Polled, with a generous bound, because
+        // the writer runs on its own thread.
+        let t0 = std::time::Instant::now();
         while !path.exists() {
-            tx.send(frame(k)).unwrap();
-            k += 1;
-            assert!(k < 1000, "never written");
-            std::thread::yield_now();
+            assert!(t0.elapsed().as_secs() < 60, "never written");
+            std::thread::sleep(std::time::Duration::from_millis(2));
         }
-        tx.send(frame(k)).unwrap();
         drop(tx);
         let n = handle.join().unwrap().unwrap();
         assert!(n >= MIN_SAMPLES);

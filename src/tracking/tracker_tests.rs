@@ -364,16 +364,23 @@ fn a_swaying_blob_at_a_vague_prior_is_not_taken_for_the_drone() {
     assert!(run(40.0) > 50);
 }
 
-#[test]
-fn a_primary_a_sharp_prior_places_elsewhere_reports_nothing_and_is_dropped() {
-    let s = TrackingSettings::default();
-    let mut tr = Tracker::new(&s);
+/// A tracker after 30 frames of the drone (`drone_at`) under a sharp prior on it, and the id
+/// of its primary track.
+fn primary_on_the_drone_with_a_sharp_prior(s: &TrackingSettings) -> (Tracker, u64) {
+    let mut tr = Tracker::new(s);
     for k in 0..30 {
         let d = drone_at(k);
         let p = prior_at(k * DT, d.u, d.v, 400.0, 15.0);
         tr.update_with(k * DT, k as u64, &[d], Some(&p));
     }
     let id = tr.primary().unwrap().id;
+    (tr, id)
+}
+
+#[test]
+fn a_primary_a_sharp_prior_places_elsewhere_reports_nothing_and_is_dropped() {
+    let s = TrackingSettings::default();
+    let (mut tr, id) = primary_on_the_drone_with_a_sharp_prior(&s);
     // The drone's blob vanishes and its track takes a blob right next to where it expected
     // it (a bird, a tree edge) while the prior, from GNSS, puts the drone 60 px away.
     let mut reported = 0;
@@ -405,13 +412,7 @@ fn a_primary_a_sharp_prior_places_elsewhere_reports_nothing_and_is_dropped() {
 #[test]
 fn a_bird_crossing_next_to_the_drone_never_takes_the_primary_with_a_prior() {
     let s = TrackingSettings::default();
-    let mut tr = Tracker::new(&s);
-    for k in 0..30 {
-        let d = drone_at(k);
-        let p = prior_at(k * DT, d.u, d.v, 400.0, 15.0);
-        tr.update_with(k * DT, k as u64, &[d], Some(&p));
-    }
-    let id = tr.primary().unwrap().id;
+    let (mut tr, id) = primary_on_the_drone_with_a_sharp_prior(&s);
     // A steadily gliding bird (no wing flicker) of the drone's size 40 px above it, crossing
     // at 12 px/frame; the drone is hidden behind a post for 30 frames meanwhile.
     for k in 30..90 {
@@ -437,13 +438,7 @@ fn a_bird_crossing_next_to_the_drone_never_takes_the_primary_with_a_prior() {
 #[test]
 fn a_coasting_primary_yields_to_the_drone_found_at_the_prior() {
     let s = TrackingSettings::default();
-    let mut tr = Tracker::new(&s);
-    for k in 0..30 {
-        let d = drone_at(k);
-        let p = prior_at(k * DT, d.u, d.v, 400.0, 15.0);
-        tr.update_with(k * DT, k as u64, &[d], Some(&p));
-    }
-    let id = tr.primary().unwrap().id;
+    let (mut tr, id) = primary_on_the_drone_with_a_sharp_prior(&s);
     // The primary's blob is gone (its prediction drifts on with the velocity it had) and
     // the drone, hovering, shows 40 px below where it predicts, where the prior puts it.
     let hover = |k: i64| blob(320.0 + 0.2 * (k as f64).sin(), 340.0, 400.0);

@@ -196,9 +196,15 @@ mod tests {
         assert_eq!(pipe.tracker_stats().primaries, 1);
     }
 
-    /// A 480×360 frame: a sky gradient (× `gain`) with a dark quadcopter-sized disc of
-    /// radius 6 px at (u, v), seeded noise.
-    fn sky_frame(k: u64, u: f64, v: f64, gain: f32, rng: &mut rand_chacha::ChaCha8Rng) -> Frame {
+    /// A 480×360 frame of `background` (grey levels at pixel (x, y)) with a dark
+    /// quadcopter-sized disc of radius 6 px and grey `drone` at (u, v), seeded noise σ 2.
+    fn disc_frame(
+        k: u64,
+        (u, v): (f64, f64),
+        drone: f32,
+        background: impl Fn(i32, i32) -> f32,
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> Frame {
         use crate::sim::raster::{rasterize, Shape};
         use opencv::core::{Mat, Scalar, CV_8UC1};
         use opencv::prelude::*;
@@ -211,13 +217,18 @@ mod tests {
         let buf = m.data_bytes_mut().unwrap();
         for y in 0..h as i32 {
             for x in 0..w as i32 {
-                let sky = (170.0 + 40.0 * y as f32 / h as f32) * gain;
                 let a = cov.at(x, y);
-                let val = sky * (1.0 - a) + 45.0 * a + noise.sample(rng);
+                let val = background(x, y) * (1.0 - a) + drone * a + noise.sample(rng);
                 buf[(y as u32 * w + x as u32) as usize] = val.round().clamp(0.0, 255.0) as u8;
             }
         }
         Frame::new(k as i64 * 40_000, k, m).unwrap()
+    }
+
+    /// A sky gradient (× `gain`) with the drone (grey 45) at (u, v).
+    fn sky_frame(k: u64, u: f64, v: f64, gain: f32, rng: &mut rand_chacha::ChaCha8Rng) -> Frame {
+        let sky = |_x: i32, y: i32| (170.0 + 40.0 * y as f32 / 360.0) * gain;
+        disc_frame(k, (u, v), 45.0, sky, rng)
     }
 
     #[test]
@@ -263,7 +274,8 @@ mod tests {
         (80 + h + (x / 5) as i64 % 3 * 25) as f32
     }
 
-    /// A 480×360 frame of foliage (× `gain`) with a dark disc of radius 6 px at (u, v).
+    /// Foliage with the drone (grey 20) at (u, v), and with `sway` a bright branch three
+    /// times its width swaying beside it.
     fn foliage_frame(
         k: u64,
         u: f64,
@@ -272,28 +284,18 @@ mod tests {
         rng: &mut rand_chacha::ChaCha8Rng,
     ) -> Frame {
         use crate::sim::raster::{rasterize, Shape};
-        use opencv::core::{Mat, Scalar, CV_8UC1};
-        use opencv::prelude::*;
-        use rand_distr::{Distribution, Normal};
-        let (w, h) = (480u32, 360u32);
-        let cov = rasterize(&[Shape::disc(nalgebra::Vector2::new(u, v), 6.0)], w, h, 8);
-        // A bright branch swaying beside the drone, three times its width.
         let bx = u + 27.0 + 3.0 * (k as f64 * std::f64::consts::TAU / 25.0).sin();
-        let branch = rasterize(&[Shape::disc(nalgebra::Vector2::new(bx, v), 9.0)], w, h, 8);
-        let noise = Normal::new(0.0f32, 2.0).unwrap();
-        let mut m =
-            Mat::new_rows_cols_with_default(h as i32, w as i32, CV_8UC1, Scalar::all(0.0)).unwrap();
-        let buf = m.data_bytes_mut().unwrap();
-        for y in 0..h as i32 {
-            for x in 0..w as i32 {
-                let a = cov.at(x, y);
-                let b = if sway { branch.at(x, y) } else { 0.0 };
-                let bg = foliage(x, y) * (1.0 - b) + 230.0 * b;
-                let val = bg * (1.0 - a) + 20.0 * a + noise.sample(rng);
-                buf[(y as u32 * w + x as u32) as usize] = val.round().clamp(0.0, 255.0) as u8;
-            }
-        }
-        Frame::new(k as i64 * 40_000, k, m).unwrap()
+        let branch = rasterize(
+            &[Shape::disc(nalgebra::Vector2::new(bx, v), 9.0)],
+            480,
+            360,
+            8,
+        );
+        let scene = |x: i32, y: i32| {
+            let b = if sway { branch.at(x, y) } else { 0.0 };
+            foliage(x, y) * (1.0 - b) + 230.0 * b
+        };
+        disc_frame(k, (u, v), 20.0, scene, rng)
     }
 
     #[test]

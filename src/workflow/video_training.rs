@@ -13,7 +13,7 @@ use crate::telemetry::align::{estimate_offset, AlignError, AlignParams, Alignmen
 use crate::telemetry::dataset::label_features;
 use crate::telemetry::labels::{labels_from_tlog, LabelSettings, LabelTrack};
 use crate::vision::capture::{quiet_opencv_logging, FileOptions, FileSource};
-use crate::vision::site_background::{BackgroundRecorder, Sampler, SiteBackground};
+use crate::vision::site_background::{Recording, SiteBackground};
 use crate::vision::{FrameSource, VisionPipeline};
 use crate::workflow::training::TrainInput;
 
@@ -24,20 +24,13 @@ pub fn detect_video(
     settings: &Settings,
 ) -> Result<(FeatureTable, ImageSize, Option<SiteBackground>)> {
     quiet_opencv_logging();
-    let mut src = FileSource::open(path, FileOptions::default()).map_err(Error::from)?;
+    let mut file = FileSource::open(path, FileOptions::default()).map_err(Error::from)?;
+    let mut src = Recording::new(&mut file);
     let info = src.info().clone();
     let bar = crate::workflow::progress::bar(info.frame_count.unwrap_or(0), "detecting");
     let mut pipe = VisionPipeline::new(&settings.vision, &settings.tracking);
     let mut rows = Vec::new();
-    let (mut sampler, mut recorder) = (Sampler::default(), BackgroundRecorder::new());
     while let Some(frame) = src.next_frame().map_err(Error::from)? {
-        if sampler.take(frame.t_us) {
-            recorder.push(
-                frame.width() as usize,
-                frame.height() as usize,
-                frame.pixels(),
-            );
-        }
         if let Some(o) = pipe.process(&frame)? {
             rows.push(FeatureRow::from_track(&o));
         }
@@ -54,7 +47,7 @@ pub fn detect_video(
             width: info.width,
             height: info.height,
         },
-        recorder.median(),
+        src.recorder().median(),
     ))
 }
 
