@@ -21,6 +21,7 @@ use crate::mission::{Command, Recording, Telemetry};
 use crate::session::{SessionInfo, SessionPaths};
 use crate::sitl::autopilot::sim_state::SimStateTruth;
 use crate::telemetry::TlogWriter;
+use crate::workflow::site_recording::{background_writer, session_tap};
 use mavlink::MessageData;
 
 /// Messages the mission asks the vehicle for (id, Hz) with MAV_CMD_SET_MESSAGE_INTERVAL.
@@ -184,7 +185,7 @@ pub fn absorb(
 
 /// The collection session being recorded: the vehicle's messages into `telemetry.tlog`, the
 /// tracked drone of every frame into `features.csv` (the layout `groundcam collect` writes),
-/// `session.json` once the camera opened.
+/// `session.json` once the camera opened, and the site background (`background.png`).
 pub struct SessionRecorder {
     paths: SessionPaths,
     features: FeatureWriter,
@@ -192,6 +193,7 @@ pub struct SessionRecorder {
     stop: Arc<AtomicBool>,
     pub events: tokio::sync::mpsc::Receiver<VisionEvent>,
     camera: Option<std::thread::JoinHandle<()>>,
+    background: Option<std::thread::JoinHandle<Result<usize>>>,
     settings_json: serde_json::Value,
     link_name: String,
     pub frames: u64,
@@ -212,7 +214,9 @@ impl SessionRecorder {
         features.set_flush_every(25);
         let tlog = TlogWriter::create(&paths.telemetry())?;
         let stop = Arc::new(AtomicBool::new(false));
-        let (events, camera) = vision_thread::spawn(settings, camera, None, None, stop.clone());
+        let (samples, background) = background_writer(paths.background());
+        let tap = Some(session_tap(None, samples));
+        let (events, camera) = vision_thread::spawn(settings, camera, tap, None, stop.clone());
         Ok(SessionRecorder {
             paths,
             features,
@@ -220,6 +224,7 @@ impl SessionRecorder {
             stop,
             events,
             camera: Some(camera),
+            background: Some(background),
             settings_json: serde_json::to_value(settings).unwrap_or_default(),
             link_name: link_name.to_string(),
             frames: 0,
@@ -273,6 +278,16 @@ impl SessionRecorder {
         }
         if let Some(h) = self.camera.take() {
             let _ = tokio::task::spawn_blocking(move || h.join()).await;
+        }
+        // The camera thread has ended with its tap, so the writer finishes. The session is
+        // whole without the background (training does without it): a failure is said, not fatal.
+        if let Some(h) = self.background.take() {
+            match tokio::task::spawn_blocking(move || h.join()).await {
+                Ok(Ok(Ok(0))) => tracing::info!("no site background: the collection was too short"),
+                Ok(Ok(Ok(n))) => tracing::info!("site background of {n} samples"),
+                Ok(Ok(Err(e))) => tracing::warn!("site background not written: {e}"),
+                _ => tracing::warn!("site background not written: its writer failed"),
+            }
         }
         self.features.flush()?;
         self.tlog.flush()?;
