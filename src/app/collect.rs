@@ -23,12 +23,15 @@ use crate::clock::{SharedClock, SystemClock};
 use crate::config::Settings;
 use crate::error::{Error, Result};
 use crate::features::{FeatureRow, FeatureWriter};
-use crate::link::{apm, AutopilotLink, LinkOptions, LinkUrl, MavLink, Session, SessionConfig};
+use crate::link::{
+    apm, AutopilotLink, LinkOptions, LinkUrl, MavLink, Received, Session, SessionConfig,
+};
 use crate::session::{SessionInfo, SessionPaths};
 use crate::telemetry::labels::LabelExtractor;
 use crate::telemetry::{TlogRecord, TlogWriter};
 use crate::vision::capture::quiet_opencv_logging;
 use crate::vision::site_background;
+use crate::vision::SourceInfo;
 use crate::workflow::io::source_factory;
 use crate::workflow::site_recording::{background_writer, session_tap};
 
@@ -40,6 +43,24 @@ struct Counts {
     messages: u64,
     fix_type: Option<u8>,
     track: Option<u64>,
+}
+
+impl Counts {
+    /// The status line's first part: frames, track, fix, messages.
+    fn status(&self) -> String {
+        format!(
+            "frames {} ({} tracked) | {} | fix {} | {} telemetry messages",
+            self.frames,
+            self.tracked,
+            self.track
+                .map(|t| format!("track {t}"))
+                .unwrap_or_else(|| "no track".into()),
+            self.fix_type
+                .map(|f| f.to_string())
+                .unwrap_or_else(|| "-".into()),
+            self.messages,
+        )
+    }
 }
 
 fn video_tap(path: &Path) -> FrameTapFactory {
@@ -94,6 +115,72 @@ fn discard(paths: &SessionPaths, created_dir: bool) {
     }
 }
 
+/// session.json for the camera the vision thread opened.
+fn session_info(
+    args: &CollectArgs,
+    settings: &Settings,
+    info: &SourceInfo,
+    started_unix_s: f64,
+) -> SessionInfo {
+    SessionInfo {
+        format_version: 1,
+        software: format!("groundcam {}", env!("CARGO_PKG_VERSION")),
+        started_unix_s,
+        source: info.name.clone(),
+        width: info.width,
+        height: info.height,
+        fps: info.fps.unwrap_or(0.0),
+        mavlink: args.mavlink.clone(),
+        video: args.save_video,
+        config: serde_json::to_value(settings).unwrap_or_default(),
+    }
+}
+
+/// Keep one received message: into the tlog (written through), the provisional labels
+/// (the status line's count) and the counters.
+fn record_message(
+    m: Received,
+    tlog: &mut TlogWriter<std::fs::File>,
+    labels: &mut LabelExtractor,
+    c: &mut Counts,
+) -> Result<()> {
+    c.messages += 1;
+    tlog.write_frame(m.t_us, m.frame.as_bytes())?;
+    if let apm::MavMessage::GPS_RAW_INT(g) = &m.message {
+        c.fix_type = Some(g.fix_type as u8);
+    }
+    labels.push(&TlogRecord {
+        t_us: m.t_us,
+        offset: 0,
+        len: m.frame.as_bytes().len() as u16 + 8,
+        version: m.version,
+        signed: false,
+        header: m.header,
+        message: m.message,
+    });
+    Ok(())
+}
+
+/// The closing line's part about the site background.
+fn background_summary(background: Result<usize>, paths: &SessionPaths) -> String {
+    match background {
+        Ok(0) => format!(
+            "; no site background (the flight was shorter than {} samples {} s apart)",
+            site_background::MIN_SAMPLES,
+            site_background::SAMPLE_INTERVAL_US / 1_000_000
+        ),
+        Ok(n) => format!(
+            "; site background of {n} samples in {}",
+            paths.background().display()
+        ),
+        // The session itself is whole; only the background (which train can do without) is not.
+        Err(e) => {
+            tracing::warn!("site background not written: {e}");
+            format!("; site background not written: {e}")
+        }
+    }
+}
+
 /// Run `groundcam collect`.
 pub fn run(args: &CollectArgs, settings: &Settings) -> anyhow::Result<()> {
     quiet_opencv_logging();
@@ -135,9 +222,14 @@ pub fn run(args: &CollectArgs, settings: &Settings) -> anyhow::Result<()> {
             clock.clone(),
         );
         let mut inbox = link.subscribe();
-        let session = Session::spawn(link.clone(), clock.clone(), SessionConfig::from_settings(settings, None));
+        let session = Session::spawn(
+            link.clone(),
+            clock.clone(),
+            SessionConfig::from_settings(settings, None),
+        );
         let stop = Arc::new(AtomicBool::new(false));
-        let (mut rx, camera_thread) = vision_thread::spawn(settings, factory, tap, args.max_frames, stop.clone());
+        let (mut rx, camera_thread) =
+            vision_thread::spawn(settings, factory, tap, args.max_frames, stop.clone());
         let mut labels = LabelExtractor::new(settings.labels.clone(), None);
         let mut c = Counts::default();
         let mut ticker = tokio::time::interval(Duration::from_secs(1));
@@ -158,18 +250,7 @@ pub fn run(args: &CollectArgs, settings: &Settings) -> anyhow::Result<()> {
                     None => break Ok(()),
                     Some(VisionEvent::Opened(info)) => {
                         opened = true;
-                        let s = SessionInfo {
-                            format_version: 1,
-                            software: format!("groundcam {}", env!("CARGO_PKG_VERSION")),
-                            started_unix_s,
-                            source: info.name.clone(),
-                            width: info.width,
-                            height: info.height,
-                            fps: info.fps.unwrap_or(0.0),
-                            mavlink: args.mavlink.clone(),
-                            video: args.save_video,
-                            config: serde_json::to_value(settings).unwrap_or_default(),
-                        };
+                        let s = session_info(args, settings, &info, started_unix_s);
                         if let Err(e) = s.save(&paths.info()) {
                             break Err(e);
                         }
@@ -193,34 +274,17 @@ pub fn run(args: &CollectArgs, settings: &Settings) -> anyhow::Result<()> {
                 },
                 msg = inbox.recv() => {
                     let Some(m) = msg else { break Ok(()) };
-                    c.messages += 1;
-                    if let Err(e) = tlog.write_frame(m.t_us, m.frame.as_bytes()) {
+                    if let Err(e) = record_message(m, &mut tlog, &mut labels, &mut c) {
                         break Err(stopped(e));
                     }
-                    if let apm::MavMessage::GPS_RAW_INT(g) = &m.message {
-                        c.fix_type = Some(g.fix_type as u8);
-                    }
-                    labels.push(&TlogRecord {
-                        t_us: m.t_us,
-                        offset: 0,
-                        len: m.frame.as_bytes().len() as u16 + 8,
-                        version: m.version,
-                        signed: false,
-                        header: m.header,
-                        message: m.message,
-                    });
                 }
                 _ = ticker.tick() => {
                     if let Err(e) = features.flush() {
                         break Err(stopped(e));
                     }
                     eprintln!(
-                        "frames {} ({} tracked) | {} | fix {} | {} telemetry messages | labels usable so far ~{} | GNSS {:?} | link {:?}",
-                        c.frames,
-                        c.tracked,
-                        c.track.map(|t| format!("track {t}")).unwrap_or_else(|| "no track".into()),
-                        c.fix_type.map(|f| f.to_string()).unwrap_or_else(|| "-".into()),
-                        c.messages,
+                        "{} | labels usable so far ~{} | GNSS {:?} | link {:?}",
+                        c.status(),
                         labels.provisional_accepted(),
                         session.view().gnss,
                         link.state(),
@@ -256,22 +320,7 @@ pub fn run(args: &CollectArgs, settings: &Settings) -> anyhow::Result<()> {
         }
     };
     flushed?;
-    let background = match background {
-        Ok(0) => format!(
-            "; no site background (the flight was shorter than {} samples {} s apart)",
-            site_background::MIN_SAMPLES,
-            site_background::SAMPLE_INTERVAL_US / 1_000_000
-        ),
-        Ok(n) => format!(
-            "; site background of {n} samples in {}",
-            paths.background().display()
-        ),
-        // The session itself is whole; only the background (which train can do without) is not.
-        Err(e) => {
-            tracing::warn!("site background not written: {e}");
-            format!("; site background not written: {e}")
-        }
-    };
+    let background = background_summary(background, &paths);
     println!(
         "session {}: {} frames ({} with the drone tracked), {} telemetry messages{}{background}",
         paths.dir.display(),
