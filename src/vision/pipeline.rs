@@ -231,34 +231,48 @@ mod tests {
         disc_frame(k, (u, v), 45.0, sky, rng)
     }
 
+    /// 120 frames of a drone hovering at (240.3, 150.7) from `frame`, through `pipe`, with
+    /// (or without) a sharp prior on it: the first frame it is reported in (checked to be
+    /// on it), and how many times the reference was refilled.
+    fn hover_through(
+        mut pipe: VisionPipeline,
+        seed: u64,
+        with_prior: bool,
+        frame: impl Fn(u64, &mut rand_chacha::ChaCha8Rng) -> Frame,
+    ) -> (Option<u64>, u64) {
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut first = None;
+        for k in 0..120u64 {
+            let f = frame(k, &mut rng);
+            let prior = ImagePrior {
+                t_us: f.t_us,
+                u: 240.0,
+                v: 151.0,
+                radius_px: 8.0,
+                ln_area: Some(((std::f64::consts::PI * 36.0).ln(), 0.15)),
+                span_px: 12.0,
+            };
+            let o = pipe.process_with(&f, with_prior.then_some(&prior)).unwrap();
+            if let (Some(o), None) = (o, first) {
+                assert!(
+                    (o.u - 240.3).abs() < 1.0 && (o.v - 150.7).abs() < 1.0,
+                    "{o:?}"
+                );
+                first = Some(k);
+            }
+        }
+        (first, pipe.reseeds())
+    }
+
     #[test]
     fn a_drone_hovering_since_start_up_is_found_where_the_prior_says() {
-        use rand::SeedableRng;
         let run = |with_prior: bool| {
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-            let mut pipe =
+            let pipe =
                 VisionPipeline::new(&VisionSettings::default(), &TrackingSettings::default());
-            let mut first = None;
-            for k in 0..120u64 {
-                let f = sky_frame(k, 240.3, 150.7, 1.0, &mut rng);
-                let prior = ImagePrior {
-                    t_us: f.t_us,
-                    u: 240.0,
-                    v: 151.0,
-                    radius_px: 8.0,
-                    ln_area: Some(((std::f64::consts::PI * 36.0).ln(), 0.15)),
-                    span_px: 12.0,
-                };
-                let o = pipe.process_with(&f, with_prior.then_some(&prior)).unwrap();
-                if let (Some(o), None) = (o, first) {
-                    assert!(
-                        (o.u - 240.3).abs() < 1.0 && (o.v - 150.7).abs() < 1.0,
-                        "{o:?}"
-                    );
-                    first = Some(k);
-                }
-            }
-            (first, pipe.reseeds())
+            hover_through(pipe, 5, with_prior, |k, rng| {
+                sky_frame(k, 240.3, 150.7, 1.0, rng)
+            })
         };
         let (first, reseeds) = run(true);
         assert!(reseeds >= 1);
@@ -300,7 +314,6 @@ mod tests {
 
     #[test]
     fn a_drone_hovering_in_front_of_trees_is_found_from_the_site_background() {
-        use rand::SeedableRng;
         // The collection flight's view, a little darker than today's.
         let site = |shift: i32| {
             let px = (0..360)
@@ -309,31 +322,12 @@ mod tests {
             Arc::new(SiteBackground::new(480, 360, px).unwrap())
         };
         let run = |site: Option<Arc<SiteBackground>>, sway: bool| {
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
-            let mut pipe =
+            let pipe =
                 VisionPipeline::new(&VisionSettings::default(), &TrackingSettings::default())
                     .with_site_background(site);
-            let mut first = None;
-            for k in 0..120u64 {
-                let f = foliage_frame(k, 240.3, 150.7, sway, &mut rng);
-                let prior = ImagePrior {
-                    t_us: f.t_us,
-                    u: 240.0,
-                    v: 151.0,
-                    radius_px: 8.0,
-                    ln_area: Some(((std::f64::consts::PI * 36.0).ln(), 0.15)),
-                    span_px: 12.0,
-                };
-                let o = pipe.process_with(&f, Some(&prior)).unwrap();
-                if let (Some(o), None) = (o, first) {
-                    assert!(
-                        (o.u - 240.3).abs() < 1.0 && (o.v - 150.7).abs() < 1.0,
-                        "{o:?}"
-                    );
-                    first = Some(k);
-                }
-            }
-            (first, pipe.reseeds())
+            hover_through(pipe, 6, true, |k, rng| {
+                foliage_frame(k, 240.3, 150.7, sway, rng)
+            })
         };
         let (first, reseeds) = run(Some(site(0)), false);
         assert_eq!(reseeds, 1);
