@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::vision::SourceInfo;
 
 /// File names inside a session folder.
 pub const SESSION_JSON: &str = "session.json";
@@ -72,6 +73,35 @@ impl SessionPaths {
 }
 
 impl SessionInfo {
+    /// session.json (`format_version` 1) for the frames of `info`, recorded by this groundcam
+    /// (`recorder`: the command when it is not `collect`, e.g. `"sim"`), starting at
+    /// `started_unix_s` (UNIX s), with telemetry from `mavlink` and the settings `config`.
+    pub fn of_source(
+        recorder: Option<&str>,
+        info: &SourceInfo,
+        started_unix_s: f64,
+        mavlink: String,
+        video: bool,
+        config: serde_json::Value,
+    ) -> SessionInfo {
+        let version = env!("CARGO_PKG_VERSION");
+        SessionInfo {
+            format_version: 1,
+            software: match recorder {
+                Some(r) => format!("groundcam {version} {r}"),
+                None => format!("groundcam {version}"),
+            },
+            started_unix_s,
+            source: info.name.clone(),
+            width: info.width,
+            height: info.height,
+            fps: info.fps.unwrap_or(0.0),
+            mavlink,
+            video,
+            config,
+        }
+    }
+
     /// Write (atomically: a killed process leaves the previous version or the new one).
     pub fn save(&self, path: &Path) -> Result<()> {
         let text = serde_json::to_string_pretty(self)

@@ -31,7 +31,6 @@ use crate::telemetry::labels::LabelExtractor;
 use crate::telemetry::{TlogRecord, TlogWriter};
 use crate::vision::capture::quiet_opencv_logging;
 use crate::vision::site_background;
-use crate::vision::SourceInfo;
 use crate::workflow::io::source_factory;
 use crate::workflow::site_recording::{background_writer, session_tap};
 
@@ -112,27 +111,6 @@ fn discard(paths: &SessionPaths, created_dir: bool) {
     }
     if created_dir {
         let _ = std::fs::remove_dir(&paths.dir);
-    }
-}
-
-/// session.json for the camera the vision thread opened.
-fn session_info(
-    args: &CollectArgs,
-    settings: &Settings,
-    info: &SourceInfo,
-    started_unix_s: f64,
-) -> SessionInfo {
-    SessionInfo {
-        format_version: 1,
-        software: format!("groundcam {}", env!("CARGO_PKG_VERSION")),
-        started_unix_s,
-        source: info.name.clone(),
-        width: info.width,
-        height: info.height,
-        fps: info.fps.unwrap_or(0.0),
-        mavlink: args.mavlink.clone(),
-        video: args.save_video,
-        config: serde_json::to_value(settings).unwrap_or_default(),
     }
 }
 
@@ -250,7 +228,14 @@ pub fn run(args: &CollectArgs, settings: &Settings) -> anyhow::Result<()> {
                     None => break Ok(()),
                     Some(VisionEvent::Opened(info)) => {
                         opened = true;
-                        let s = session_info(args, settings, &info, started_unix_s);
+                        let s = SessionInfo::of_source(
+                            None,
+                            &info,
+                            started_unix_s,
+                            args.mavlink.clone(),
+                            args.save_video,
+                            serde_json::to_value(settings).unwrap_or_default(),
+                        );
                         if let Err(e) = s.save(&paths.info()) {
                             break Err(e);
                         }

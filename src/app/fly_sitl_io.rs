@@ -240,18 +240,14 @@ impl SessionRecorder {
     /// Keep a camera event; `Err` when the camera failed.
     pub fn vision(&mut self, ev: VisionEvent, unix_s: f64) -> Result<()> {
         match ev {
-            VisionEvent::Opened(info) => SessionInfo {
-                format_version: 1,
-                software: format!("groundcam {} fly-sitl", env!("CARGO_PKG_VERSION")),
-                started_unix_s: unix_s,
-                source: info.name.clone(),
-                width: info.width,
-                height: info.height,
-                fps: info.fps.unwrap_or(0.0),
-                mavlink: self.link_name.clone(),
-                video: false,
-                config: self.settings_json.clone(),
-            }
+            VisionEvent::Opened(info) => SessionInfo::of_source(
+                Some("fly-sitl"),
+                &info,
+                unix_s,
+                self.link_name.clone(),
+                false,
+                self.settings_json.clone(),
+            )
             .save(&self.paths.info()),
             VisionEvent::Frame { obs, .. } => {
                 self.frames += 1;

@@ -396,18 +396,14 @@ fn record_collection(
         truth,
     );
     let info = source.info().clone();
-    SessionInfo {
-        format_version: 1,
-        software: format!("groundcam {} sim", env!("CARGO_PKG_VERSION")),
-        started_unix_s: scenario.start_unix_s,
-        source: info.name.clone(),
-        width: info.width,
-        height: info.height,
-        fps: info.fps.unwrap_or(0.0),
-        mavlink: "sim (offline)".into(),
-        video: false,
-        config: serde_json::to_value(settings).unwrap_or_default(),
-    }
+    SessionInfo::of_source(
+        Some("sim"),
+        &info,
+        scenario.start_unix_s,
+        "sim (offline)".into(),
+        false,
+        serde_json::to_value(settings).unwrap_or_default(),
+    )
     .save(&paths.info())?;
     let mut pipeline = VisionPipeline::new(&settings.vision, &settings.tracking);
     let mut writer = FeatureWriter::create(&paths.features(), true, false)?;
