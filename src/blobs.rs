@@ -30,6 +30,11 @@ pub struct Blob {
     pub contrast: f64,
     /// −1 when the object is darker than the background, +1 when brighter, 0 mixed.
     pub polarity: i8,
+    /// Share (0–1) of the pixels around the object whose background is as dark (bright) as
+    /// the object itself, within the detection threshold: the difference to the background
+    /// cannot see the object there, so a silhouette reaching there reads short by about this
+    /// share (a dark drone half in front of dark trees). 0 in front of the sky.
+    pub unseen_share: f64,
 }
 
 impl Blob {
@@ -83,6 +88,11 @@ impl PixelRect {
             w: x1 - x0,
             h: y1 - y0,
         }
+    }
+
+    /// Whether pixel (`x`, `y`) lies inside.
+    pub fn contains(&self, x: i32, y: i32) -> bool {
+        (self.x..self.x + self.w).contains(&x) && (self.y..self.y + self.h).contains(&y)
     }
 
     /// Number of pixels.

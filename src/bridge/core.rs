@@ -101,6 +101,9 @@ pub struct BridgeCore {
     /// The track of the current unbroken run of plausible estimates and the capture time of
     /// its first, µs.
     plausible_run: Option<(u64, i64)>,
+    /// Whether the last plausible estimate was close enough to the vehicle's own for EKF3 to
+    /// reset to ([`IntegrityGate::fits_reset`]).
+    plausible_fits_reset: bool,
     /// Capture time of the last frame whose estimate was sent, µs.
     last_sent_us: Option<i64>,
     lost_announced: bool,
@@ -144,6 +147,7 @@ impl BridgeCore {
             origin_checked: None,
             last_plausible_us: None,
             plausible_run: None,
+            plausible_fits_reset: false,
             last_sent_us: None,
             lost_announced: false,
             events: Vec::new(),
@@ -201,7 +205,13 @@ impl BridgeCore {
     /// frames, at the end of a run of such estimates of one track at least
     /// [`PROVEN_BEFORE_SWITCH_US`] long. The session switches the EKF to its vision source
     /// set only then, since EKF3 jumps to the first sample it gets after the switch.
+    ///
+    /// The last of them must also lie where the vehicle's own estimate allows EKF3 to reset
+    /// ([`IntegrityGate::fits_reset`]).
     pub fn estimate_ready(&self) -> bool {
+        if !self.plausible_fits_reset {
+            return false;
+        }
         match (
             self.last_plausible_us,
             self.last_frame_us,
@@ -338,8 +348,19 @@ impl BridgeCore {
             h: Some(o.h as f64),
             att: attitude_at(view, o.t_us),
         };
-        let est = self.estimator.predict(&observation);
-        let input = integrity::input(self.estimator.model(), o.t_us, o.track, &observation, &est);
+        let est = integrity::widen_for_unseen(
+            self.estimator.model(),
+            &self.estimator.predict(&observation),
+            o.unseen_share,
+        );
+        let input = integrity::input(
+            self.estimator.model(),
+            o.t_us,
+            o.track,
+            &observation,
+            &est,
+            o.unseen_share,
+        );
         let sigma_scale = match self.gate.check(&input, ctx) {
             Verdict::Refuse(r) => {
                 self.note_refusal(o.track, r);
@@ -378,6 +399,7 @@ impl BridgeCore {
             sigma_m: to_array(sigma.component_mul(&sigma_scale)),
             track_id: o.track,
         };
+        self.plausible_fits_reset = self.gate.fits_reset(o.t_us, &sm.ned, ctx);
         let message = match self.sender.decide_message(now_us, &sample, view) {
             Ok(m) => m,
             Err(r) => {
@@ -494,6 +516,7 @@ mod tests {
             area: 300.0,
             w: 20,
             h: 15,
+            unseen_share: 0.0,
             track: 1,
         }
     }
@@ -617,6 +640,7 @@ mod tests {
             area: o.area,
             w: o.w.unwrap_or(20.0) as i32,
             h: o.h.unwrap_or(15.0) as i32,
+            unseen_share: 0.0,
             track,
         };
         // When each track's estimates first counted as plausible and when the switch was

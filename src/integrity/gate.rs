@@ -331,6 +331,26 @@ impl IntegrityGate {
         )
     }
 
+    /// Whether EKF3 may be handed `position` (site NED, m, captured at `t_us`) to reset to:
+    /// horizontally within `gate_sigmas` of the vehicle's own estimate's σ (plus how far it
+    /// can have flown off its prediction), whatever the estimate's own σ. True when the
+    /// vehicle's estimate is unknown.
+    ///
+    /// The reset after a source switch (or a position timeout) has no gate: the vehicle's
+    /// position becomes the sample's. A sample far from a vehicle that was on GNSS seconds
+    /// ago is the likelier one to be wrong, and an honest wide σ does not make the jump
+    /// smaller (seen: a first estimate 12 m off with σ 9.6 m moved the vehicle's estimate
+    /// 13 m). The vehicle's σ grows by `ekf_drift_mps` while it dead-reckons, so the bound
+    /// opens as its own position ages.
+    pub fn fits_reset(&self, t_us: i64, position: &Vector3<f64>, ctx: &GateContext) -> bool {
+        let Some(v) = ctx.vehicle else {
+            return true;
+        };
+        let p = v.predict(t_us, &self.kin);
+        let off = (position - p.position).xy().norm();
+        off <= self.s.gate_sigmas * p.sigma_m.x.max(p.sigma_m.y) + p.reach_m
+    }
+
     /// Judge `x`.
     pub fn check(&mut self, x: &GateInput, ctx: &GateContext) -> Verdict {
         let v = self.judge(x, ctx);

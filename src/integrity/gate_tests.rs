@@ -382,3 +382,43 @@ fn a_track_back_from_a_gap_must_have_the_size_of_the_drone_where_it_can_be() {
     // Counter-check: without the size fact it starts proving itself.
     assert_eq!(run(None), Verdict::Refuse(Refusal::Proving));
 }
+
+/// The vehicle's own estimate at `t_us`, at `p`, still, with horizontal σ `sigma_m`.
+fn vehicle_at(t_us: i64, p: [f64; 3], sigma_m: f64) -> GateContext {
+    GateContext {
+        vehicle: Some(Reference {
+            t_us,
+            position: Vector3::from(p),
+            velocity: Vector3::zeros(),
+            sigma_m: Vector3::new(sigma_m, sigma_m, 1.0),
+            velocity_sigma_mps: Vector3::repeat(1.0),
+            kind: ReferenceKind::Vehicle,
+        }),
+        ..Default::default()
+    }
+}
+
+#[test]
+fn ekf3_is_reset_only_to_a_sample_its_own_estimate_allows() {
+    // Seconds after the loss the vehicle knows where it is to 1 m. A first estimate 12 m off
+    // with an honest σ of 9.6 m is admitted by the prior (within 4σ), but resetting to it
+    // would move the vehicle 12 m.
+    let gate = IntegrityGate::new(&settings());
+    let ctx = vehicle_at(0, [40.0, 0.0, -10.0], 1.0);
+    let far = GateInput {
+        sigma_m: Vector3::new(9.6, 9.6, 2.0),
+        ..est(40 * MS, 1, [52.0, 0.0, -10.0])
+    };
+    let p = gate.expected(far.t_us, &ctx).unwrap();
+    assert!(p.admits(&far.position, &far.sigma_m, gate.settings().gate_sigmas));
+    assert!(!gate.fits_reset(far.t_us, &far.position, &ctx));
+    assert!(gate.fits_reset(far.t_us, &Vector3::new(42.0, 1.0, -10.0), &ctx));
+    // Counter-checks: once the vehicle's own σ has grown (dead reckoning) the same sample
+    // may reset it, and with no vehicle estimate there is nothing to hold it against.
+    assert!(gate.fits_reset(
+        far.t_us,
+        &far.position,
+        &vehicle_at(0, [40.0, 0.0, -10.0], 3.5)
+    ));
+    assert!(gate.fits_reset(far.t_us, &far.position, &GateContext::default()));
+}

@@ -108,9 +108,53 @@ pub fn context(
     }
 }
 
+/// Largest unseen share the widening believes: beyond it the silhouette is mostly unseen and
+/// its ln-range error is taken at this share's.
+const MAX_UNSEEN_SHARE: f64 = 0.9;
+
+/// Error (1σ, ln units) of a range read from a silhouette of which about `share` (0–1) may be
+/// unseen: the silhouette's area reads short by the factor 1 − share, and range goes as
+/// area^−½, so the range reads long by −½·ln(1 − share).
+///
+/// A dark drone in front of dark trees is detected in parts: the frame differs from the
+/// background only where the drone covers something lighter. Its range error then comes from
+/// the scene, not from the size model's calibrated noise (seen on tuning scenes: 12–20 m at
+/// 65–110 m with σ of 2–4 m), and only the scene around the blob can say how large it may be.
+pub fn unseen_ln_range_sigma(share: f64) -> f64 {
+    -0.5 * (1.0 - share.clamp(0.0, MAX_UNSEEN_SHARE)).ln()
+}
+
+/// `est` with its σ widened along the line of sight from the model's camera by the range
+/// error of a silhouette `unseen_share` of which may be unseen ([`unseen_ln_range_sigma`]),
+/// axis by axis. Unchanged for a model without a camera or a blob seen whole.
+pub fn widen_for_unseen(model: &Model, est: &Estimate, unseen_share: f64) -> Estimate {
+    let beta = unseen_ln_range_sigma(unseen_share);
+    let PointModel::Best(b) = &model.point else {
+        return *est;
+    };
+    let los = est.ned - b.camera.centre;
+    let range = los.norm();
+    if beta <= 0.0 || range.is_nan() || range <= 0.0 {
+        return *est;
+    }
+    let extra = los * beta;
+    Estimate {
+        ned: est.ned,
+        sigma: est.sigma.zip_map(&extra, |s, e| s.hypot(e)),
+    }
+}
+
 /// The estimate `est` of blob `obs` (track `track`, captured at `t_us`) as the gate judges
-/// it, with the size and volume facts the model can give.
-pub fn input(model: &Model, t_us: i64, track: u64, obs: &Observation, est: &Estimate) -> GateInput {
+/// it, with the size and volume facts the model can give. `unseen_share`: the blob's
+/// (`Blob::unseen_share`), which widens the size-only range's σ as it widens `est`'s.
+pub fn input(
+    model: &Model,
+    t_us: i64,
+    track: u64,
+    obs: &Observation,
+    est: &Estimate,
+    unseen_share: f64,
+) -> GateInput {
     let mut x = GateInput {
         t_us,
         track,
@@ -123,11 +167,12 @@ pub fn input(model: &Model, t_us: i64, track: u64, obs: &Observation, est: &Esti
         let cues = b.range_cues(obs);
         let (ln_size, sd) = cues.fused;
         let range = (est.ned - b.camera.centre).norm();
+        let unseen = unseen_ln_range_sigma(unseen_share);
         if ln_size.is_finite() && sd.is_finite() && range > 0.0 {
             x.size = Some(gate::SizeFit {
                 ln_range_size: ln_size,
-                sigma_ln: sd,
-                sigma_ln_drone: cues.plain_sd,
+                sigma_ln: sd.hypot(unseen),
+                sigma_ln_drone: cues.plain_sd.hypot(unseen),
                 cue_chi2: cues.agreement.0,
                 cue_dof: cues.agreement.1,
                 ln_range_estimate: range.ln(),
@@ -140,4 +185,29 @@ pub fn input(model: &Model, t_us: i64, track: u64, obs: &Observation, est: &Esti
         });
     }
     x
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_partly_unseen_silhouette_widens_sigma_along_the_line_of_sight_only() {
+        let (m, _) = crate::bridge::estimator::tests::model();
+        let PointModel::Best(b) = &m.point else {
+            panic!("the test model is not the best one");
+        };
+        let est = Estimate {
+            ned: b.camera.centre + Vector3::new(50.0, 0.0, 0.0),
+            sigma: Vector3::repeat(1.0),
+        };
+        // Half of the silhouette's surroundings hide the drone: its area may read half, its
+        // range √2 long, ln √2 = 0.347 of 50 m along the line of sight (north).
+        let w = widen_for_unseen(&m, &est, 0.5);
+        assert!((w.sigma.x - 1.0f64.hypot(50.0 * 0.5f64.ln().abs() / 2.0)).abs() < 1e-9);
+        assert_eq!((w.sigma.y, w.sigma.z, w.ned), (1.0, 1.0, est.ned));
+        // Counter-check: a blob seen whole keeps its σ.
+        assert_eq!(widen_for_unseen(&m, &est, 0.0), est);
+        assert!(unseen_ln_range_sigma(1.0).is_finite());
+    }
 }

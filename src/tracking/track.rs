@@ -147,6 +147,7 @@ pub fn merge_blobs<'a>(blobs: impl Iterator<Item = &'a Blob>) -> Option<Blob> {
                     y: y0,
                     w: x1 - x0,
                     h: y1 - y0,
+                    unseen_share: o.unseen_share.max(b.unseen_share),
                     polarity: if o.polarity == b.polarity {
                         o.polarity
                     } else {

@@ -66,6 +66,9 @@ pub struct TrackObservation {
     /// Blob bounding box, pixels.
     pub w: i32,
     pub h: i32,
+    /// Share of the blob's surroundings where the background hides the drone
+    /// (`Blob::unseen_share`), 0–1.
+    pub unseen_share: f64,
     /// Track id.
     pub track: u64,
 }
@@ -429,6 +432,7 @@ impl Tracker {
             area: b.silhouette,
             w: b.w,
             h: b.h,
+            unseen_share: b.unseen_share,
             track: t.id,
         })
     }

@@ -17,6 +17,7 @@ fn blob(u: f64, v: f64, area: f64) -> Blob {
         contrast: 100.0,
         polarity: -1,
         silhouette: area,
+        unseen_share: 0.0,
     }
 }
 

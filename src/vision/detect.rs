@@ -327,6 +327,14 @@ impl Detector {
             heal.extend(m.heal);
         }
         let t3 = Instant::now();
+        // A held region is never learned, ghost or not: a dark drone in front of dark trees
+        // looks like its surroundings in the frame, as a ghost does, and healed it would
+        // enter the reference frame by frame, vanish from the detections, and leave a
+        // bright trail where it had been. (Healing only ghosts whose centre lies outside the
+        // held regions, instead of no pixel inside them, lost that drone again on the
+        // tuning scenes; reporting such "ghosts" as objects let a primary stall on a
+        // tree-line blob.)
+        heal.retain(|&(x, y)| !protect.iter().any(|r| r.contains(x, y)));
         bg.heal(&heal, full, &self.small)?;
         // With a fixed polarity, differences of the other sign are not objects (they are
         // ghosts or lighting): the background learns them at the full rate.
@@ -514,6 +522,58 @@ mod tests {
             path,
         );
         assert!(small[35].0.is_empty());
+    }
+
+    /// Frame `k` of a dark tree line (grey 45) with a lighter gap (grey 120, 24 px square)
+    /// at the image centre, and from frame `arrive` on a still dark drone (grey 40, radius 6)
+    /// in the gap.
+    fn tree_gap_frame(k: u64, arrive: u64, rng: &mut rand_chacha::ChaCha8Rng) -> Frame {
+        let (cu, cv) = (W as f64 / 2.0, H as f64 / 2.0);
+        let cov = rasterize(&[Shape::disc(Vector2::new(cu, cv), 6.0)], W, H, 8);
+        let noise = Normal::new(0.0f32, 2.0).unwrap();
+        let mut m =
+            Mat::new_rows_cols_with_default(H as i32, W as i32, CV_8UC1, Scalar::all(0.0)).unwrap();
+        let buf = m.data_bytes_mut().unwrap();
+        for y in 0..H as i32 {
+            for x in 0..W as i32 {
+                let gap = (x as f64 + 0.5 - cu).abs() < 12.0 && (y as f64 + 0.5 - cv).abs() < 12.0;
+                let bg = if gap { 120.0 } else { 45.0 };
+                let a = if k >= arrive { cov.at(x, y) } else { 0.0 };
+                let val = bg * (1.0 - a) + 40.0 * a + noise.sample(rng);
+                buf[(y as u32 * W + x as u32) as usize] = val.round().clamp(0.0, 255.0) as u8;
+            }
+        }
+        Frame::new(k as i64 * 40_000, k, m).unwrap()
+    }
+
+    #[test]
+    fn a_held_dark_drone_in_front_of_dark_trees_is_not_healed_into_the_background() {
+        // The drone differs from the reference only where it covers the gap, and looks like
+        // the trees around it in the frame: the ghost rule takes it for a ghost. Healed, it
+        // would enter the reference (and leave a bright trail when it moves on); a held
+        // (tracked) region is never healed.
+        let (cu, cv) = (W as usize / 2, H as usize / 2);
+        let reference_under_the_drone = |held: bool| {
+            let mut det = Detector::new(&VisionSettings::default(), W, H).unwrap();
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+            let protect = [PixelRect {
+                x: cu as i32 - 20,
+                y: cv as i32 - 20,
+                w: 40,
+                h: 40,
+            }];
+            for k in 0..70 {
+                let f = tree_gap_frame(k, 40, &mut rng);
+                det.detect(&f, if held { &protect } else { &[] }).unwrap();
+            }
+            let bg = det.background().unwrap();
+            bg.data_bytes().unwrap()[cv * W as usize + cu]
+        };
+        let held = reference_under_the_drone(true);
+        assert!((110..=130).contains(&held), "reference {held}");
+        // Counter-check: without the hold the same drone is healed into the reference.
+        let healed = reference_under_the_drone(false);
+        assert!(healed < 60, "reference {healed}");
     }
 
     #[test]

@@ -78,7 +78,8 @@ pub struct RoiMeasurement {
     /// Objects, full-resolution pixels.
     pub blobs: Vec<Blob>,
     /// Pixels (x, y) of ghosts that already look like background in this frame: the
-    /// background should take the current frame there.
+    /// background should take the current frame there, unless the place is known to hold
+    /// the drone.
     pub heal: Vec<(i32, i32)>,
 }
 
@@ -90,6 +91,8 @@ const GHOST_SHARE: f64 = 0.35;
 /// Coverage every pixel of a 3×3 neighbourhood must show for its centre to count as fully
 /// covered (see `Component::solid`).
 const SOLID: f32 = 0.75;
+/// Least growth of an object's box when its unseen share is measured, pixels.
+const UNSEEN_GROW_MIN_PX: usize = 2;
 /// Marks in `above`.
 const DARK: u8 = 1;
 const BRIGHT: u8 = 2;
@@ -416,8 +419,13 @@ impl Component<'_> {
                 core.push(self.grey[i] as f32);
             }
         }
+        let object = if core.is_empty() {
+            first
+        } else {
+            median_f32(core) as f64
+        };
         if !core.is_empty() {
-            self.coverage(median_f32(core) as f64, contrast, alpha);
+            self.coverage(object, contrast, alpha);
         }
         let (inv, sg) = (1.0 / contrast, sign as f64);
         let (mut a_sum, mut au, mut av, mut silhouette) = (0.0, 0.0, 0.0, 0.0);
@@ -459,7 +467,41 @@ impl Component<'_> {
             h: (y1 - y0 + 1) as i32,
             contrast,
             polarity: sign as i8,
+            unseen_share: self.unseen_share(object, (x0, y0, x1, y1)),
         })
+    }
+
+    /// Share of the pixels around the object (its box `(x0, y0, x1, y1)`, inclusive, grown
+    /// by half its larger side, within the region) whose background is within the detection
+    /// threshold of the object's grey `object`: there the difference cannot see the object,
+    /// so a silhouette that reaches there is measured short by about this share.
+    ///
+    /// Half the larger side: the object's hidden part lies beside its seen part, and a
+    /// drone half hidden shows a box half as long as itself.
+    fn unseen_share(&self, object: f64, (x0, y0, x1, y1): (usize, usize, usize, usize)) -> f64 {
+        let grow = ((x1 - x0).max(y1 - y0) + 1)
+            .div_ceil(2)
+            .max(UNSEEN_GROW_MIN_PX);
+        let (c0, r0) = (x0.saturating_sub(grow), y0.saturating_sub(grow));
+        let (c1, r1) = ((x1 + grow).min(self.w - 1), (y1 + grow).min(self.h - 1));
+        let (mut blind, mut all) = (0usize, 0usize);
+        for r in r0..=r1 {
+            for c in c0..=c1 {
+                let i = r * self.w + c;
+                if self.foreign(i) {
+                    continue;
+                }
+                // This pixel's background on the frame's exposure, grey levels.
+                let background = self.grey[i] as f64 - self.signed[i] as f64;
+                all += 1;
+                blind += usize::from((object - background).abs() < self.threshold);
+            }
+        }
+        if all == 0 {
+            0.0
+        } else {
+            blind as f64 / all as f64
+        }
     }
 
     /// The object's own grey level in the current frame, grey levels: the median over its
@@ -653,6 +695,33 @@ mod tests {
         assert_silhouette(&blob, area, 0.03);
         // The object-wide contrast (the tracker's area) loses much of the rows over the tree.
         assert!(blob.area < 0.9 * area, "{} vs {area}", blob.area);
+    }
+
+    #[test]
+    fn the_share_around_a_drone_that_hides_it_is_measured() {
+        // A dark drone (grey 42, 24×8) half in front of dark trees (grey 45, left of x 30):
+        // only its half over the sky (205) differs from the background. Around it, trees
+        // make a fifth or more of the pixels where it could not be seen.
+        let drone = |x: f64, y: f64| (18.0..42.0).contains(&x) && (20.0..28.0).contains(&y);
+        let (f, b, area) = composite(
+            60,
+            50,
+            |x, _| if x < 30 { 45.0 } else { 205.0 },
+            drone,
+            42.0,
+        );
+        let half = measure_one(&f, &b);
+        assert!(
+            half.silhouette < 0.6 * area,
+            "{} vs {area}",
+            half.silhouette
+        );
+        assert!(half.unseen_share > 0.2, "{half:?}");
+        // Counter-check: the same drone in front of the sky alone is seen whole.
+        let (f, b, area) = composite(60, 50, |_, _| 205.0, drone, 42.0);
+        let whole = measure_one(&f, &b);
+        assert_silhouette(&whole, area, 0.03);
+        assert!(whole.unseen_share < 0.02, "{whole:?}");
     }
 
     #[test]
