@@ -151,6 +151,27 @@ impl Tracker {
         out
     }
 
+    /// Of [`Self::protect_regions`], those the bridge's own knowledge vouches for: the
+    /// primary's box when `prior` admits its last blob, and the prior's region when it is
+    /// sharp and no primary holds it. Ghosts there are not healed: the drone may look like
+    /// its surroundings there (a dark drone in front of dark trees). Without a prior (a
+    /// collection, offline detection) there are none, so a primary on a ghost (a drone that
+    /// sat in the first frames and took off) cannot keep it from healing.
+    pub fn vouched_regions(&self, prior: Option<&ImagePrior>) -> Vec<PixelRect> {
+        let Some(p) = prior else {
+            return Vec::new();
+        };
+        let admitted = self.primary().filter(|t| {
+            let b = &t.last_blob;
+            p.admits(b.u, b.v, b.silhouette, b.w.max(b.h) as f64)
+        });
+        match admitted {
+            Some(t) => vec![t.predicted_box(t.last_dt, PROTECT_BOX_SHARE, PROTECT_BOX_PAD_PX)],
+            None if p.sharp() => vec![p.region()],
+            None => Vec::new(),
+        }
+    }
+
     /// Process the blobs of the frame captured at `t_us` without a prior; returns the
     /// primary track's measurement when it has one in this frame.
     pub fn update(&mut self, t_us: i64, frame: u64, blobs: &[Blob]) -> Option<TrackObservation> {

@@ -309,6 +309,29 @@ fn protect_region_covers_the_next_position() {
     assert!(r.y as f64 <= next.y as f64 && (r.y + r.h) as f64 >= (next.y + next.h) as f64);
 }
 
+#[test]
+fn only_a_primary_the_prior_admits_is_vouched_for() {
+    let s = TrackingSettings::default();
+    let mut tr = Tracker::new(&s);
+    for k in 0..20 {
+        tr.update(k * DT, k as u64, &[drone_at(k)]);
+    }
+    let box_ = tr.protect_regions(None)[0];
+    let here = drone_at(20);
+    // The bridge expects the drone where the primary is: its box is vouched for.
+    let with = prior_at(20 * DT, here.u, here.v, 400.0, 30.0);
+    assert_eq!(tr.vouched_regions(Some(&with)), vec![box_]);
+    // Counter-checks: with no prior (a collection) nothing is, although the box is held;
+    // a prior elsewhere vouches for its own sharp region only.
+    assert!(tr.vouched_regions(None).is_empty());
+    assert_eq!(tr.protect_regions(None), vec![box_]);
+    let elsewhere = prior_at(20 * DT, 900.0, 600.0, 400.0, 30.0);
+    assert_eq!(
+        tr.vouched_regions(Some(&elsewhere)),
+        vec![elsewhere.region()]
+    );
+}
+
 /// A prior at (u, v) expecting `area`, `radius` px.
 fn prior_at(t_us: i64, u: f64, v: f64, area: f64, radius: f64) -> ImagePrior {
     ImagePrior {

@@ -19,7 +19,7 @@ use super::background::{Background, BackgroundParams};
 use super::candidates::{active_regions, downscale, small_size, TILE};
 use super::frame::Frame;
 use super::mask::{validate_polygon, IgnoreMask};
-use super::measure::{measure_roi, MeasureParams, MeasureScratch};
+use super::measure::{measure_roi, MeasureParams, MeasureScratch, RoiMeasurement};
 use super::settings::{DetectMethod, Polarity, VisionSettings};
 use super::site_background::SiteBackground;
 use crate::blobs::{merge_touching, Blob, PixelRect};
@@ -180,6 +180,18 @@ impl Detector {
     /// Detect moving objects in `frame`. `protect` are full-resolution regions held by
     /// tracks: the background does not learn them (so a hovering drone is not absorbed).
     pub fn detect(&mut self, frame: &Frame, protect: &[PixelRect]) -> Result<Vec<Blob>> {
+        self.detect_vouched(frame, protect, &[])
+    }
+
+    /// [`Self::detect`], with `vouched` the regions where the drone is known to be from
+    /// outside the frame (the tracker's regions the bridge's prior agrees with,
+    /// `Tracker::vouched_regions`): ghosts there are not healed.
+    pub fn detect_vouched(
+        &mut self,
+        frame: &Frame,
+        protect: &[PixelRect],
+        vouched: &[PixelRect],
+    ) -> Result<Vec<Blob>> {
         if frame.image.cols() != self.width || frame.image.rows() != self.height {
             return Err(Error::Runtime(format!(
                 "frame {} is {}x{}, the detector was built for {}x{}",
@@ -190,28 +202,66 @@ impl Detector {
                 self.height
             )));
         }
-        self.detect_inner(&frame.image, protect).map_err(cv)
+        self.detect_inner(&frame.image, protect, vouched)
+            .map_err(cv)
     }
 
-    fn detect_inner(&mut self, full: &Mat, protect: &[PixelRect]) -> opencv::Result<Vec<Blob>> {
+    fn detect_inner(
+        &mut self,
+        full: &Mat,
+        protect: &[PixelRect],
+        vouched: &[PixelRect],
+    ) -> opencv::Result<Vec<Blob>> {
         let t0 = Instant::now();
         downscale(full, self.div, &mut self.half, &mut self.small)?;
         let t1 = Instant::now();
-        let Some(bg) = self.background.as_mut() else {
-            let p = BackgroundParams {
-                learning_rate: self.s.learning_rate,
-                bootstrap_frames: self.s.bootstrap_frames,
-                full_res_update_every: self.s.full_res_update_every,
-                deviation_rate: self.s.deviation_rate,
-                threshold_min: self.s.threshold_min,
-                threshold_k: self.s.threshold_k,
-            };
-            self.background = Some(Background::new(p, self.div, full, &self.small)?);
-            if let Some(m) = self.mog2.as_mut() {
-                video::BackgroundSubtractorMOG2Trait::apply(m, &self.small, &mut self.fg, 1.0)?;
-            }
+        if self.background.is_none() {
+            self.start_background(full)?;
             self.last = DetectStats::default();
             return Ok(Vec::new());
+        }
+        self.candidate_mask()?;
+        let (rects, total) = self.candidate_regions()?;
+        let t2 = Instant::now();
+        let RoiMeasurement { blobs, mut heal } = self.measure_regions(full, &rects)?;
+        let t3 = Instant::now();
+        self.learn(full, &mut heal, protect, vouched)?;
+        let t4 = Instant::now();
+        self.times.downscale += (t1 - t0).as_secs_f64();
+        self.times.candidates += (t2 - t1).as_secs_f64();
+        self.times.measure += (t3 - t2).as_secs_f64();
+        self.times.learn += (t4 - t3).as_secs_f64();
+        self.times.frames += 1;
+        self.last = DetectStats {
+            candidates: total,
+            regions: rects.len(),
+            healed: heal.len(),
+        };
+        Ok(blobs)
+    }
+
+    /// The first frame: the background reference starts from it.
+    fn start_background(&mut self, full: &Mat) -> opencv::Result<()> {
+        let p = BackgroundParams {
+            learning_rate: self.s.learning_rate,
+            bootstrap_frames: self.s.bootstrap_frames,
+            full_res_update_every: self.s.full_res_update_every,
+            deviation_rate: self.s.deviation_rate,
+            threshold_min: self.s.threshold_min,
+            threshold_k: self.s.threshold_k,
+        };
+        self.background = Some(Background::new(p, self.div, full, &self.small)?);
+        if let Some(m) = self.mog2.as_mut() {
+            video::BackgroundSubtractorMOG2Trait::apply(m, &self.small, &mut self.fg, 1.0)?;
+        }
+        Ok(())
+    }
+
+    /// Foreground of either sign against the background (`fg`, what the background learns
+    /// around) and the candidates (`cand`, restricted to one sign or MOG2's), processing scale.
+    fn candidate_mask(&mut self) -> opencv::Result<()> {
+        let Some(bg) = self.background.as_mut() else {
+            return Ok(());
         };
         bg.follow_exposure_step(&self.small)?;
         // The background learns around foreground of either sign; candidates may be
@@ -246,6 +296,12 @@ impl Detector {
             core::bitwise_and(&self.cand, &ig.small, &mut masked, &core::no_array())?;
             self.cand = masked;
         }
+        Ok(())
+    }
+
+    /// The largest candidates' regions at full resolution (grown by the merge distance and
+    /// merged where they touch), and how many candidates there were.
+    fn candidate_regions(&mut self) -> opencv::Result<(Vec<PixelRect>, usize)> {
         // Connected components only where there is foreground: OpenCV 4.6 needs ~1 ms for
         // components with statistics on a whole 360x270 image, ~20 µs on a few tiles.
         let (cw, ch) = (self.cand.cols() as usize, self.cand.rows() as usize);
@@ -299,8 +355,19 @@ impl Detector {
                 .grown_clipped(pad, self.width, self.height)
             })
             .collect();
-        let rects = merge_touching(rects);
-        let t2 = Instant::now();
+        Ok((merge_touching(rects), total))
+    }
+
+    /// Measure the objects in `rects` at full resolution: the blobs within the area limits,
+    /// and the ghost pixels to heal.
+    fn measure_regions(
+        &mut self,
+        full: &Mat,
+        rects: &[PixelRect],
+    ) -> opencv::Result<RoiMeasurement> {
+        let Some(bg) = self.background.as_ref() else {
+            return Ok(RoiMeasurement::default());
+        };
         let params = MeasureParams {
             threshold_min: self.s.refine_threshold_min,
             threshold_k: self.s.refine_threshold_k,
@@ -310,7 +377,7 @@ impl Detector {
         };
         let mut blobs = Vec::new();
         let mut heal = Vec::new();
-        for r in &rects {
+        for r in rects {
             let m = measure_roi(
                 full,
                 bg.full(),
@@ -326,16 +393,32 @@ impl Detector {
             );
             heal.extend(m.heal);
         }
-        let t3 = Instant::now();
-        // A held region is never learned, ghost or not: a dark drone in front of dark trees
-        // looks like its surroundings in the frame, as a ghost does, and healed it would
-        // enter the reference frame by frame, vanish from the detections, and leave a
-        // bright trail where it had been. (Healing only ghosts whose centre lies outside the
-        // held regions, instead of no pixel inside them, lost that drone again on the
-        // tuning scenes; reporting such "ghosts" as objects let a primary stall on a
-        // tree-line blob.)
-        heal.retain(|&(x, y)| !protect.iter().any(|r| r.contains(x, y)));
-        bg.heal(&heal, full, &self.small)?;
+        Ok(RoiMeasurement { blobs, heal })
+    }
+
+    /// Heal the ghost pixels in `heal` outside the `vouched` regions (the others are dropped
+    /// from `heal`), then let the background learn this frame outside `protect`.
+    fn learn(
+        &mut self,
+        full: &Mat,
+        heal: &mut Vec<(i32, i32)>,
+        protect: &[PixelRect],
+        vouched: &[PixelRect],
+    ) -> opencv::Result<()> {
+        let Some(bg) = self.background.as_mut() else {
+            return Ok(());
+        };
+        // Where the drone is known to be, a ghost is not healed: a dark drone in front of
+        // dark trees looks like its surroundings in the frame, as a ghost does, and healed
+        // it would enter the reference frame by frame, vanish from the detections, and
+        // leave a bright trail where it had been. Only where the bridge's prior vouches for
+        // the place: a primary on a true ghost (a drone that sat in the first frames, then
+        // took off) held its own ghost unhealed for a whole collection flight. (Healing
+        // only ghosts whose centre lies outside the regions, instead of no pixel inside
+        // them, lost the dark drone again on the tuning scenes; reporting such "ghosts" as
+        // objects let a primary stall on a tree-line blob.)
+        heal.retain(|&(x, y)| !vouched.iter().any(|r| r.contains(x, y)));
+        bg.heal(heal, full, &self.small)?;
         // With a fixed polarity, differences of the other sign are not objects (they are
         // ghosts or lighting): the background learns them at the full rate.
         let fg_learn = match (self.s.polarity, &self.mog2) {
@@ -343,18 +426,7 @@ impl Detector {
             _ => &self.cand,
         };
         bg.learn(&self.small, full, &self.diff, fg_learn, protect)?;
-        let t4 = Instant::now();
-        self.times.downscale += (t1 - t0).as_secs_f64();
-        self.times.candidates += (t2 - t1).as_secs_f64();
-        self.times.measure += (t3 - t2).as_secs_f64();
-        self.times.learn += (t4 - t3).as_secs_f64();
-        self.times.frames += 1;
-        self.last = DetectStats {
-            candidates: total,
-            regions: rects.len(),
-            healed: heal.len(),
-        };
-        Ok(blobs)
+        Ok(())
     }
 }
 
@@ -547,11 +619,11 @@ mod tests {
     }
 
     #[test]
-    fn a_held_dark_drone_in_front_of_dark_trees_is_not_healed_into_the_background() {
+    fn a_dark_drone_the_bridge_vouches_for_is_not_healed_into_the_background() {
         // The drone differs from the reference only where it covers the gap, and looks like
         // the trees around it in the frame: the ghost rule takes it for a ghost. Healed, it
-        // would enter the reference (and leave a bright trail when it moves on); a held
-        // (tracked) region is never healed.
+        // would enter the reference (and leave a bright trail when it moves on); where the
+        // bridge vouches for the drone it is never healed.
         let (cu, cv) = (W as usize / 2, H as usize / 2);
         let reference_under_the_drone = |held: bool| {
             let mut det = Detector::new(&VisionSettings::default(), W, H).unwrap();
@@ -564,14 +636,15 @@ mod tests {
             }];
             for k in 0..70 {
                 let f = tree_gap_frame(k, 40, &mut rng);
-                det.detect(&f, if held { &protect } else { &[] }).unwrap();
+                let vouched: &[PixelRect] = if held { &protect } else { &[] };
+                det.detect_vouched(&f, &protect, vouched).unwrap();
             }
             let bg = det.background().unwrap();
             bg.data_bytes().unwrap()[cv * W as usize + cu]
         };
         let held = reference_under_the_drone(true);
         assert!((110..=130).contains(&held), "reference {held}");
-        // Counter-check: without the hold the same drone is healed into the reference.
+        // Counter-check: held by a track alone, the same drone is healed into the reference.
         let healed = reference_under_the_drone(false);
         assert!(healed < 60, "reference {healed}");
     }

@@ -120,7 +120,8 @@ impl VisionPipeline {
             }
         };
         let protect = self.tracker.protect_regions(prior);
-        self.blobs = det.detect(frame, &protect)?;
+        let vouched = self.tracker.vouched_regions(prior);
+        self.blobs = det.detect_vouched(frame, &protect, &vouched)?;
         let obs = self
             .tracker
             .update_with(frame.t_us, frame.index, &self.blobs, prior);
