@@ -131,9 +131,53 @@ pub fn measure_roi(
     if w < 2 * RING + 3 || h < 2 * RING + 3 {
         return Ok(out);
     }
-    let stride = frame.cols() as usize;
-    let fb = frame.data_bytes()?;
-    let bb = background.data_bytes()?;
+    let view = RegionView {
+        frame: frame.data_bytes()?,
+        background: background.data_bytes()?,
+        stride: frame.cols() as usize,
+        rect,
+    };
+    let ring = ring_statistics(&view, s);
+    let sigma = p.noise_sigma.max(ring.sigma);
+    let thr = p.threshold_min.max(p.threshold_k * sigma) as f32;
+    let (any_dark, any_bright) = mark_above(&view, ring.offset as f32, thr, p, ignore, s);
+    let k = 2 * p.merge_px as i32 + 1;
+    let kernel =
+        imgproc::get_structuring_element(imgproc::MORPH_RECT, Size::new(k, k), Point::new(-1, -1))?;
+    let levels = Levels {
+        threshold: thr,
+        sigma,
+        ring_value: ring.value,
+    };
+    for (mark, present) in [(DARK, any_dark), (BRIGHT, any_bright)] {
+        if present {
+            measure_components(&view, mark, &kernel, &levels, s, &mut out)?;
+        }
+    }
+    Ok(out)
+}
+
+/// The frame and the background of one region: the images' bytes and row stride, pixels.
+struct RegionView<'a> {
+    frame: &'a [u8],
+    background: &'a [u8],
+    stride: usize,
+    rect: PixelRect,
+}
+
+/// What the region's outer ring (background) says.
+struct RingStatistics {
+    /// Median frame − background difference: the local exposure offset, grey levels.
+    offset: f64,
+    /// Median current-frame value, grey levels.
+    value: f64,
+    /// Robust σ of the difference about the offset, grey levels (0 on a short ring).
+    sigma: f64,
+}
+
+fn ring_statistics(v: &RegionView, s: &mut MeasureScratch) -> RingStatistics {
+    let (fb, bb, stride, rect) = (v.frame, v.background, v.stride, v.rect);
+    let (w, h) = (rect.w as usize, rect.h as usize);
     s.ring.clear();
     s.values.clear();
     for r in 0..h {
@@ -158,9 +202,26 @@ pub fn measure_roi(
     } else {
         0.0
     };
-    let sigma = p.noise_sigma.max(ring_sigma);
-    let thr = p.threshold_min.max(p.threshold_k * sigma) as f32;
-    let off = offset as f32;
+    RingStatistics {
+        offset,
+        value: ring_value,
+        sigma: ring_sigma,
+    }
+}
+
+/// Mark the region's pixels darker (brighter) than the background by more than `thr` after
+/// the exposure offset `off`, in `s.above`, with their signed differences in `s.signed` and
+/// frame values in `s.grey`; whether any of each sign was marked.
+fn mark_above(
+    v: &RegionView,
+    off: f32,
+    thr: f32,
+    p: &MeasureParams,
+    ignore: Option<&IgnoreMask>,
+    s: &mut MeasureScratch,
+) -> (bool, bool) {
+    let (fb, bb, stride, rect) = (v.frame, v.background, v.stride, v.rect);
+    let (w, h) = (rect.w as usize, rect.h as usize);
     s.signed.clear();
     s.grey.clear();
     s.above.clear();
@@ -192,72 +253,87 @@ pub fn measure_roi(
             }
         }
     }
-    let k = 2 * p.merge_px as i32 + 1;
-    let kernel =
-        imgproc::get_structuring_element(imgproc::MORPH_RECT, Size::new(k, k), Point::new(-1, -1))?;
-    for (mark, present) in [(DARK, any_dark), (BRIGHT, any_bright)] {
-        if !present {
+    (any_dark, any_bright)
+}
+
+/// A region's grey levels: the detection threshold, the noise σ and the ring's frame value.
+struct Levels {
+    threshold: f32,
+    sigma: f64,
+    ring_value: f64,
+}
+
+/// The objects of one polarity (`mark`): components of the marked pixels dilated by the
+/// merge kernel, each measured, and told a drone or a ghost (its heal pixels go to `out`).
+fn measure_components(
+    v: &RegionView,
+    mark: u8,
+    kernel: &Mat,
+    levels: &Levels,
+    s: &mut MeasureScratch,
+    out: &mut RoiMeasurement,
+) -> opencv::Result<()> {
+    let (fb, stride, rect) = (v.frame, v.stride, v.rect);
+    let (thr, sigma, ring_value) = (levels.threshold, levels.sigma, levels.ring_value);
+    let (w, h) = (rect.w as usize, rect.h as usize);
+    let only: Vec<u8> = s
+        .above
+        .iter()
+        .map(|&a| if a == mark { 255 } else { 0 })
+        .collect();
+    let only = Mat::new_rows_cols_with_data(h as i32, w as i32, &only)?;
+    imgproc::dilate(
+        &only,
+        &mut s.dilated,
+        kernel,
+        Point::new(-1, -1),
+        1,
+        BORDER_CONSTANT,
+        Scalar::all(0.0),
+    )?;
+    // BBDT: about 3x faster than OpenCV 4.6's default for 8-connectivity.
+    let n = imgproc::connected_components_with_stats_with_algorithm(
+        &s.dilated,
+        &mut s.labels,
+        &mut s.stats,
+        &mut s.centroids,
+        8,
+        CV_32S,
+        imgproc::CCL_GRANA,
+    )?;
+    let labels = s.labels.data_typed::<i32>()?;
+    for l in 1..n {
+        let st = |k| s.stats.at_2d::<i32>(l, k).map(|&v| v as usize);
+        let part = Component {
+            signed: &s.signed,
+            grey: &s.grey,
+            threshold: thr as f64,
+            above: &s.above,
+            mark,
+            labels,
+            w,
+            h,
+            label: l,
+            bbox: (
+                st(imgproc::CC_STAT_LEFT)?,
+                st(imgproc::CC_STAT_TOP)?,
+                st(imgproc::CC_STAT_WIDTH)?,
+                st(imgproc::CC_STAT_HEIGHT)?,
+            ),
+        };
+        let Some(b) = part.measure(&mut s.core, &mut s.alpha, rect) else {
             continue;
-        }
-        let only: Vec<u8> = s
-            .above
-            .iter()
-            .map(|&a| if a == mark { 255 } else { 0 })
-            .collect();
-        let only = Mat::new_rows_cols_with_data(h as i32, w as i32, &only)?;
-        imgproc::dilate(
-            &only,
-            &mut s.dilated,
-            &kernel,
-            Point::new(-1, -1),
-            1,
-            BORDER_CONSTANT,
-            Scalar::all(0.0),
-        )?;
-        // BBDT: about 3x faster than OpenCV 4.6's default for 8-connectivity.
-        let n = imgproc::connected_components_with_stats_with_algorithm(
-            &s.dilated,
-            &mut s.labels,
-            &mut s.stats,
-            &mut s.centroids,
-            8,
-            CV_32S,
-            imgproc::CCL_GRANA,
-        )?;
-        let labels = s.labels.data_typed::<i32>()?;
-        for l in 1..n {
-            let st = |k| s.stats.at_2d::<i32>(l, k).map(|&v| v as usize);
-            let part = Component {
-                signed: &s.signed,
-                grey: &s.grey,
-                threshold: thr as f64,
-                above: &s.above,
-                mark,
-                labels,
-                w,
-                h,
-                label: l,
-                bbox: (
-                    st(imgproc::CC_STAT_LEFT)?,
-                    st(imgproc::CC_STAT_TOP)?,
-                    st(imgproc::CC_STAT_WIDTH)?,
-                    st(imgproc::CC_STAT_HEIGHT)?,
-                ),
-            };
-            let Some(b) = part.measure(&mut s.core, &mut s.alpha, rect) else {
-                continue;
-            };
-            // A ghost looks like its surroundings in the current frame.
-            let frame_contrast = part.frame_contrast(fb, stride, rect, ring_value, &mut s.values);
-            if frame_contrast < GHOST_SHARE * b.contrast {
-                let tol = (3.0 * sigma).max(6.0);
-                part.background_like(fb, stride, rect, ring_value, tol, &mut out.heal);
-            } else {
-                out.blobs.push(b);
-            }
+        };
+        // A ghost looks like its surroundings in the current frame.
+        let frame_contrast = part.frame_contrast(fb, stride, rect, ring_value, &mut s.values);
+        if frame_contrast < GHOST_SHARE * b.contrast {
+            let tol = (3.0 * sigma).max(6.0);
+            part.background_like(fb, stride, rect, ring_value, tol, &mut out.heal);
+        } else {
+            out.blobs.push(b);
         }
     }
-    Ok(out)
+    Ok(())
 }
 
 /// One connected component of one polarity: its pixels are those of `labels == label` (the
