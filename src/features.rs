@@ -196,43 +196,7 @@ fn parse_features(data: &[u8], path: &Path, require_labels: bool) -> Result<Feat
         .headers()
         .map_err(|e| Error::bad_input(path, format!("header: {e}")))?
         .clone();
-    let col = |name: &str| headers.iter().position(|h| h == name);
-    for name in REQUIRED {
-        if col(name).is_none() {
-            return Err(Error::bad_input(
-                path,
-                format!("missing required column `{name}`"),
-            ));
-        }
-    }
-    let label_cols = [col("n"), col("e"), col("d")];
-    let labelled = label_cols.iter().all(Option::is_some);
-    if require_labels && !labelled {
-        let missing: Vec<&str> = ["n", "e", "d"]
-            .iter()
-            .zip(&label_cols)
-            .filter(|(_, c)| c.is_none())
-            .map(|(n, _)| *n)
-            .collect();
-        return Err(Error::bad_input(
-            path,
-            format!(
-                "missing label column{} `{}` (train and eval need n, e, d in metres)",
-                if missing.len() > 1 { "s" } else { "" },
-                missing.join("`, `")
-            ),
-        ));
-    }
-    let (cw, ch, ctrack) = (col("w"), col("h"), col("track"));
-    let att_cols = [col("roll"), col("pitch"), col("yaw")];
-    if att_cols.iter().any(Option::is_some) && !att_cols.iter().all(Option::is_some) {
-        return Err(Error::bad_input(
-            path,
-            "attitude columns must come together: roll, pitch, yaw (radians)",
-        ));
-    }
-    let idx: Vec<usize> = REQUIRED.iter().map(|n| col(n).unwrap()).collect();
-
+    let cols = Columns::of(&headers, path, require_labels)?;
     let mut rows = Vec::new();
     let mut record = csv::StringRecord::new();
     let mut line = 1u64;
@@ -249,8 +213,93 @@ fn parse_features(data: &[u8], path: &Path, require_labels: bool) -> Result<Feat
             .position()
             .map(|p| lines.of(p.byte()))
             .unwrap_or(line + 1);
+        rows.push(cols.row(&record, path, line)?);
+    }
+    if rows.is_empty() {
+        return Err(Error::bad_input(path, "no data rows"));
+    }
+    let has_bbox = rows.iter().all(|r| r.obs.w.is_some() && r.obs.h.is_some());
+    Ok(FeatureTable {
+        rows,
+        has_bbox,
+        labelled: cols.labelled(),
+    })
+}
+
+/// Where each column of a features CSV is: the required ones, and those that may be absent.
+struct Columns {
+    /// [`REQUIRED`], in its order.
+    required: Vec<usize>,
+    /// n, e, d (all or none, see [`Columns::labelled`]).
+    labels: [Option<usize>; 3],
+    w: Option<usize>,
+    h: Option<usize>,
+    track: Option<usize>,
+    /// roll, pitch, yaw (all or none).
+    attitude: [Option<usize>; 3],
+}
+
+impl Columns {
+    /// The columns of `headers`, checked: every required column, labels when
+    /// `require_labels`, and the attitude columns together.
+    fn of(headers: &csv::StringRecord, path: &Path, require_labels: bool) -> Result<Columns> {
+        let col = |name: &str| headers.iter().position(|h| h == name);
+        let mut required = Vec::new();
+        for name in REQUIRED {
+            match col(name) {
+                Some(c) => required.push(c),
+                None => {
+                    return Err(Error::bad_input(
+                        path,
+                        format!("missing required column `{name}`"),
+                    ))
+                }
+            }
+        }
+        let labels = [col("n"), col("e"), col("d")];
+        if require_labels && !labels.iter().all(Option::is_some) {
+            let missing: Vec<&str> = ["n", "e", "d"]
+                .iter()
+                .zip(&labels)
+                .filter(|(_, c)| c.is_none())
+                .map(|(n, _)| *n)
+                .collect();
+            return Err(Error::bad_input(
+                path,
+                format!(
+                    "missing label column{} `{}` (train and eval need n, e, d in metres)",
+                    if missing.len() > 1 { "s" } else { "" },
+                    missing.join("`, `")
+                ),
+            ));
+        }
+        let attitude = [col("roll"), col("pitch"), col("yaw")];
+        if attitude.iter().any(Option::is_some) && !attitude.iter().all(Option::is_some) {
+            return Err(Error::bad_input(
+                path,
+                "attitude columns must come together: roll, pitch, yaw (radians)",
+            ));
+        }
+        Ok(Columns {
+            required,
+            labels,
+            w: col("w"),
+            h: col("h"),
+            track: col("track"),
+            attitude,
+        })
+    }
+
+    /// Whether the file has the label columns n, e, d.
+    fn labelled(&self) -> bool {
+        self.labels.iter().all(Option::is_some)
+    }
+
+    /// The row `record`, at `line` of `path`.
+    fn row(&self, record: &csv::StringRecord, path: &Path, line: u64) -> Result<FeatureRow> {
+        let idx = &self.required;
         let cell =
-            |c: usize, name: &str| -> Result<f64> { parse_cell(path, line, name, &record, c) };
+            |c: usize, name: &str| -> Result<f64> { parse_cell(path, line, name, record, c) };
         let opt = |c: Option<usize>, name: &str| -> Result<Option<f64>> {
             match c {
                 Some(c) if !record.get(c).unwrap_or("").is_empty() => Ok(Some(cell(c, name)?)),
@@ -272,62 +321,53 @@ fn parse_features(data: &[u8], path: &Path, require_labels: bool) -> Result<Feat
                 format!("line {line}, column `area`: must be positive, found {area}"),
             ));
         }
-        let ned = if labelled {
-            Some(Vector3::new(
-                cell(label_cols[0].unwrap(), "n")?,
-                cell(label_cols[1].unwrap(), "e")?,
-                cell(label_cols[2].unwrap(), "d")?,
-            ))
-        } else {
-            None
+        let ned = match self.labels {
+            [Some(n), Some(e), Some(d)] => {
+                Some(Vector3::new(cell(n, "n")?, cell(e, "e")?, cell(d, "d")?))
+            }
+            _ => None,
         };
-        rows.push(FeatureRow {
+        // Cells are read in the order the errors of a row with several bad cells name them.
+        let (u, v) = (cell(idx[2], "u")?, cell(idx[3], "v")?);
+        let (w, h) = (opt(self.w, "w")?, opt(self.h, "h")?);
+        let att = match [
+            opt(self.attitude[0], "roll")?,
+            opt(self.attitude[1], "pitch")?,
+            opt(self.attitude[2], "yaw")?,
+        ] {
+            [Some(roll), Some(pitch), Some(yaw)] => Some(Attitude { roll, pitch, yaw }),
+            [None, None, None] => None,
+            _ => {
+                return Err(Error::bad_input(
+                    path,
+                    format!("line {line}: roll, pitch and yaw must be all set or all empty"),
+                ))
+            }
+        };
+        let track = match opt(self.track, "track")? {
+            Some(x) if x < 0.0 || x.fract() != 0.0 || x > 9.0e15 => {
+                return Err(Error::bad_input(
+                    path,
+                    format!("line {line}, column `track`: not a track id: {x}"),
+                ))
+            }
+            x => x.map(|x| x as u64),
+        };
+        Ok(FeatureRow {
             t,
             frame: frame as u64,
             obs: Observation {
-                u: cell(idx[2], "u")?,
-                v: cell(idx[3], "v")?,
+                u,
+                v,
                 area,
-                w: opt(cw, "w")?,
-                h: opt(ch, "h")?,
-                att: match [
-                    opt(att_cols[0], "roll")?,
-                    opt(att_cols[1], "pitch")?,
-                    opt(att_cols[2], "yaw")?,
-                ] {
-                    [Some(roll), Some(pitch), Some(yaw)] => Some(Attitude { roll, pitch, yaw }),
-                    [None, None, None] => None,
-                    _ => {
-                        return Err(Error::bad_input(
-                            path,
-                            format!(
-                                "line {line}: roll, pitch and yaw must be all set or all empty"
-                            ),
-                        ))
-                    }
-                },
+                w,
+                h,
+                att,
             },
-            track: match opt(ctrack, "track")? {
-                Some(x) if x < 0.0 || x.fract() != 0.0 || x > 9.0e15 => {
-                    return Err(Error::bad_input(
-                        path,
-                        format!("line {line}, column `track`: not a track id: {x}"),
-                    ))
-                }
-                x => x.map(|x| x as u64),
-            },
+            track,
             ned,
-        });
+        })
     }
-    if rows.is_empty() {
-        return Err(Error::bad_input(path, "no data rows"));
-    }
-    let has_bbox = rows.iter().all(|r| r.obs.w.is_some() && r.obs.h.is_some());
-    Ok(FeatureTable {
-        rows,
-        has_bbox,
-        labelled,
-    })
 }
 
 fn parse_cell(
