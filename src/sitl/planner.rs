@@ -73,116 +73,8 @@ pub(super) fn plan_once(
         let start_s = pl.t;
         let moves_before = pl.events.len();
         let open_ground = ground_from.take();
-        match seg {
-            Segment::Goto {
-                to_ned_m,
-                speed_mps,
-                yaw_deg,
-                ..
-            } => {
-                let cruise = speed_mps.unwrap_or(limits.max_speed_mps);
-                pl.run(&[Waypoint {
-                    to: Vector3::from(*to_ned_m),
-                    cruise,
-                    yaw: yaw_mode(yaw_deg),
-                }]);
-            }
-            Segment::Route {
-                points_ned_m,
-                speed_mps,
-                yaw_deg,
-                ..
-            } => {
-                let cruise = speed_mps.unwrap_or(limits.max_speed_mps);
-                let wps: Vec<Waypoint> = points_ned_m
-                    .iter()
-                    .map(|p| Waypoint {
-                        to: Vector3::from(*p),
-                        cruise,
-                        yaw: yaw_mode(yaw_deg),
-                    })
-                    .collect();
-                pl.run(&wps);
-            }
-            Segment::Hover {
-                duration_s,
-                yaw_deg,
-                ..
-            } => {
-                let turn = match yaw_deg {
-                    Some(y) => pl.turn_to(y.to_radians()),
-                    None => 0.0,
-                };
-                pl.t += duration_s.max(turn);
-            }
-            Segment::Survey {
-                north_m,
-                east_m,
-                heights_m,
-                spacing_m,
-                lines_along,
-                alternate_axis,
-                speed_mps,
-                yaw_deg,
-                ..
-            } => {
-                let pts = survey_points(
-                    pl.pos,
-                    *north_m,
-                    *east_m,
-                    heights_m,
-                    *spacing_m,
-                    *lines_along,
-                    *alternate_axis,
-                );
-                let wps: Vec<Waypoint> = pts
-                    .into_iter()
-                    .map(|to| Waypoint {
-                        to,
-                        cruise: *speed_mps,
-                        yaw: yaw_mode(yaw_deg),
-                    })
-                    .collect();
-                pl.run(&wps);
-            }
-            Segment::Landing {
-                from_ned_m,
-                pad_ned_m,
-                final_height_m,
-                speed_mps,
-                descent_mps,
-                final_descent_mps,
-                touchdown_height_m,
-                ground_s,
-                yaw_deg,
-                ..
-            } => {
-                let pad = Vector3::from(*pad_ned_m);
-                let mut wps = Vec::new();
-                if let Some(from) = from_ned_m {
-                    wps.push(Waypoint {
-                        to: Vector3::from(*from),
-                        cruise: *speed_mps,
-                        yaw: yaw_mode(yaw_deg),
-                    });
-                }
-                let above = pad - Vector3::new(0.0, 0.0, *final_height_m);
-                let last = wps.last().map(|w| w.to).unwrap_or(pl.pos);
-                let glide_down = (above - last).normalize().z.max(1e-6);
-                wps.push(Waypoint {
-                    to: above,
-                    cruise: speed_mps.min(descent_mps / glide_down),
-                    yaw: yaw_mode(yaw_deg),
-                });
-                wps.push(Waypoint {
-                    to: pad - Vector3::new(0.0, 0.0, *touchdown_height_m),
-                    cruise: *final_descent_mps,
-                    yaw: yaw_mode(yaw_deg),
-                });
-                pl.run(&wps);
-                ground_from = Some(pl.t + kernel.h);
-                pl.t += ground_s;
-            }
+        if let Some(landed) = pl.segment(seg, kernel.h) {
+            ground_from = Some(landed);
         }
         if pl.events.len() > moves_before {
             if let Some(g) = open_ground {
@@ -237,6 +129,124 @@ pub(super) fn plan_once(
 }
 
 impl Planner {
+    /// Plan segment `seg` from where the plan stands. `h`: half the smoothing window, s.
+    /// Returns when the vehicle is on the ground after a landing (reference time, s).
+    fn segment(&mut self, seg: &Segment, h: f64) -> Option<f64> {
+        match seg {
+            Segment::Goto {
+                to_ned_m,
+                speed_mps,
+                yaw_deg,
+                ..
+            } => {
+                let cruise = speed_mps.unwrap_or(self.limits.max_speed_mps);
+                self.run(&[Waypoint {
+                    to: Vector3::from(*to_ned_m),
+                    cruise,
+                    yaw: yaw_mode(yaw_deg),
+                }]);
+            }
+            Segment::Route {
+                points_ned_m,
+                speed_mps,
+                yaw_deg,
+                ..
+            } => {
+                let cruise = speed_mps.unwrap_or(self.limits.max_speed_mps);
+                let wps: Vec<Waypoint> = points_ned_m
+                    .iter()
+                    .map(|p| Waypoint {
+                        to: Vector3::from(*p),
+                        cruise,
+                        yaw: yaw_mode(yaw_deg),
+                    })
+                    .collect();
+                self.run(&wps);
+            }
+            Segment::Hover {
+                duration_s,
+                yaw_deg,
+                ..
+            } => {
+                let turn = match yaw_deg {
+                    Some(y) => self.turn_to(y.to_radians()),
+                    None => 0.0,
+                };
+                self.t += duration_s.max(turn);
+            }
+            Segment::Survey {
+                north_m,
+                east_m,
+                heights_m,
+                spacing_m,
+                lines_along,
+                alternate_axis,
+                speed_mps,
+                yaw_deg,
+                ..
+            } => {
+                let pts = survey_points(
+                    self.pos,
+                    *north_m,
+                    *east_m,
+                    heights_m,
+                    *spacing_m,
+                    *lines_along,
+                    *alternate_axis,
+                );
+                let wps: Vec<Waypoint> = pts
+                    .into_iter()
+                    .map(|to| Waypoint {
+                        to,
+                        cruise: *speed_mps,
+                        yaw: yaw_mode(yaw_deg),
+                    })
+                    .collect();
+                self.run(&wps);
+            }
+            Segment::Landing {
+                from_ned_m,
+                pad_ned_m,
+                final_height_m,
+                speed_mps,
+                descent_mps,
+                final_descent_mps,
+                touchdown_height_m,
+                ground_s,
+                yaw_deg,
+                ..
+            } => {
+                let pad = Vector3::from(*pad_ned_m);
+                let mut wps = Vec::new();
+                if let Some(from) = from_ned_m {
+                    wps.push(Waypoint {
+                        to: Vector3::from(*from),
+                        cruise: *speed_mps,
+                        yaw: yaw_mode(yaw_deg),
+                    });
+                }
+                let above = pad - Vector3::new(0.0, 0.0, *final_height_m);
+                let last = wps.last().map(|w| w.to).unwrap_or(self.pos);
+                let glide_down = (above - last).normalize().z.max(1e-6);
+                wps.push(Waypoint {
+                    to: above,
+                    cruise: speed_mps.min(descent_mps / glide_down),
+                    yaw: yaw_mode(yaw_deg),
+                });
+                wps.push(Waypoint {
+                    to: pad - Vector3::new(0.0, 0.0, *touchdown_height_m),
+                    cruise: *final_descent_mps,
+                    yaw: yaw_mode(yaw_deg),
+                });
+                self.run(&wps);
+                let landed = self.t + h;
+                self.t += ground_s;
+                return Some(landed);
+            }
+        }
+        None
+    }
+
     fn a_ref(&self) -> f64 {
         self.limits.max_accel_mps2 * REFERENCE_ACCEL_SHARE
     }
