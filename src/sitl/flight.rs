@@ -244,14 +244,7 @@ impl Segment {
 
 /// Check a `[flight]` section's values and plan it; errors name the key.
 pub fn validate_flight(f: &FlightSection, c: &Check) -> Result<Trajectory> {
-    let finite3 = |key: &str, v: &[f64; 3]| {
-        if v.iter().all(|x| x.is_finite() && x.abs() < 1.0e5) {
-            Ok(())
-        } else {
-            Err(c.fail(key, format!("{v:?} must be finite metres within 100 km")))
-        }
-    };
-    finite3("flight.start_ned_m", &f.start_ned_m)?;
+    finite3(c, "flight.start_ned_m", &f.start_ned_m)?;
     c.range("flight.start_yaw_deg", f.start_yaw_deg, -360.0, 360.0)?;
     c.range("flight.max_speed_mps", f.max_speed_mps, 0.1, 50.0)?;
     c.range("flight.max_accel_mps2", f.max_accel_mps2, 0.1, 30.0)?;
@@ -260,115 +253,131 @@ pub fn validate_flight(f: &FlightSection, c: &Check) -> Result<Trajectory> {
     c.range("flight.max_yaw_rate_dps", f.max_yaw_rate_dps, 1.0, 720.0)?;
     c.range("flight.smoothing_s", f.smoothing_s, 0.05, 20.0)?;
     c.range("flight.drag_per_s", f.drag_per_s, 0.0, 5.0)?;
-    finite3("flight.wind_ned_mps", &f.wind_ned_mps)?;
+    finite3(c, "flight.wind_ned_mps", &f.wind_ned_mps)?;
     if f.segments.is_empty() {
         return Err(c.fail("flight.segment", "the flight needs at least one segment"));
     }
     let mut names = std::collections::HashSet::new();
     for (i, s) in f.segments.iter().enumerate() {
-        let key = |k: &str| format!("flight.segment[{i}].{k}");
         if let Some(n) = s.name() {
             if !names.insert(n.to_string()) {
-                return Err(c.fail(&key("name"), format!("`{n}` names two segments")));
+                let key = format!("flight.segment[{i}].name");
+                return Err(c.fail(&key, format!("`{n}` names two segments")));
             }
         }
-        let speed = |k: &str, v: f64| c.range(&key(k), v, 0.05, 50.0);
-        let yaw = |v: &Option<f64>| match v {
-            Some(y) => c.range(&key("yaw_deg"), *y, -360.0, 360.0),
-            None => Ok(()),
-        };
-        match s {
-            Segment::Goto {
-                to_ned_m,
-                speed_mps,
-                yaw_deg,
-                ..
-            } => {
-                finite3(&key("to_ned_m"), to_ned_m)?;
-                if let Some(v) = speed_mps {
-                    speed("speed_mps", *v)?;
-                }
-                yaw(yaw_deg)?;
-            }
-            Segment::Route {
-                points_ned_m,
-                speed_mps,
-                yaw_deg,
-                ..
-            } => {
-                if points_ned_m.is_empty() {
-                    return Err(c.fail(&key("points_ned_m"), "needs at least one point"));
-                }
-                for (j, p) in points_ned_m.iter().enumerate() {
-                    finite3(&key(&format!("points_ned_m[{j}]")), p)?;
-                }
-                if let Some(v) = speed_mps {
-                    speed("speed_mps", *v)?;
-                }
-                yaw(yaw_deg)?;
-            }
-            Segment::Hover {
-                duration_s,
-                yaw_deg,
-                ..
-            } => {
-                c.range(&key("duration_s"), *duration_s, 0.0, 86_400.0)?;
-                yaw(yaw_deg)?;
-            }
-            Segment::Survey {
-                north_m,
-                east_m,
-                heights_m,
-                spacing_m,
-                speed_mps,
-                yaw_deg,
-                ..
-            } => {
-                for (k, r) in [("north_m", north_m), ("east_m", east_m)] {
-                    if !(r[0].is_finite() && r[1].is_finite() && r[1] > r[0]) {
-                        return Err(c.fail(&key(k), format!("{r:?} must be [min, max], min < max")));
-                    }
-                }
-                if heights_m.is_empty() {
-                    return Err(c.fail(&key("heights_m"), "needs at least one height"));
-                }
-                for h in heights_m {
-                    c.range(&key("heights_m"), *h, 0.2, 5000.0)?;
-                }
-                c.range(&key("spacing_m"), *spacing_m, 0.5, 10_000.0)?;
-                speed("speed_mps", *speed_mps)?;
-                yaw(yaw_deg)?;
-            }
-            Segment::Landing {
-                from_ned_m,
-                pad_ned_m,
-                final_height_m,
-                speed_mps,
-                descent_mps,
-                final_descent_mps,
-                touchdown_height_m,
-                ground_s,
-                yaw_deg,
-                ..
-            } => {
-                if let Some(p) = from_ned_m {
-                    finite3(&key("from_ned_m"), p)?;
-                }
-                finite3(&key("pad_ned_m"), pad_ned_m)?;
-                c.range(&key("touchdown_height_m"), *touchdown_height_m, 0.0, 10.0)?;
-                c.range(
-                    &key("final_height_m"),
-                    *final_height_m,
-                    *touchdown_height_m,
-                    1000.0,
-                )?;
-                speed("speed_mps", *speed_mps)?;
-                speed("descent_mps", *descent_mps)?;
-                speed("final_descent_mps", *final_descent_mps)?;
-                c.range(&key("ground_s"), *ground_s, 0.0, 86_400.0)?;
-                yaw(yaw_deg)?;
-            }
-        }
+        check_segment(s, i, c)?;
     }
     Ok(Trajectory::plan(f))
+}
+
+/// `v` is finite metres (or m/s) within 100 km.
+fn finite3(c: &Check, key: &str, v: &[f64; 3]) -> Result<()> {
+    if v.iter().all(|x| x.is_finite() && x.abs() < 1.0e5) {
+        Ok(())
+    } else {
+        Err(c.fail(key, format!("{v:?} must be finite metres within 100 km")))
+    }
+}
+
+/// Check the values of segment `s`, the `i`-th; errors name `flight.segment[i].key`.
+fn check_segment(s: &Segment, i: usize, c: &Check) -> Result<()> {
+    let key = |k: &str| format!("flight.segment[{i}].{k}");
+    let speed = |k: &str, v: f64| c.range(&key(k), v, 0.05, 50.0);
+    let yaw = |v: &Option<f64>| match v {
+        Some(y) => c.range(&key("yaw_deg"), *y, -360.0, 360.0),
+        None => Ok(()),
+    };
+    match s {
+        Segment::Goto {
+            to_ned_m,
+            speed_mps,
+            yaw_deg,
+            ..
+        } => {
+            finite3(c, &key("to_ned_m"), to_ned_m)?;
+            if let Some(v) = speed_mps {
+                speed("speed_mps", *v)?;
+            }
+            yaw(yaw_deg)?;
+        }
+        Segment::Route {
+            points_ned_m,
+            speed_mps,
+            yaw_deg,
+            ..
+        } => {
+            if points_ned_m.is_empty() {
+                return Err(c.fail(&key("points_ned_m"), "needs at least one point"));
+            }
+            for (j, p) in points_ned_m.iter().enumerate() {
+                finite3(c, &key(&format!("points_ned_m[{j}]")), p)?;
+            }
+            if let Some(v) = speed_mps {
+                speed("speed_mps", *v)?;
+            }
+            yaw(yaw_deg)?;
+        }
+        Segment::Hover {
+            duration_s,
+            yaw_deg,
+            ..
+        } => {
+            c.range(&key("duration_s"), *duration_s, 0.0, 86_400.0)?;
+            yaw(yaw_deg)?;
+        }
+        Segment::Survey {
+            north_m,
+            east_m,
+            heights_m,
+            spacing_m,
+            speed_mps,
+            yaw_deg,
+            ..
+        } => {
+            for (k, r) in [("north_m", north_m), ("east_m", east_m)] {
+                if !(r[0].is_finite() && r[1].is_finite() && r[1] > r[0]) {
+                    return Err(c.fail(&key(k), format!("{r:?} must be [min, max], min < max")));
+                }
+            }
+            if heights_m.is_empty() {
+                return Err(c.fail(&key("heights_m"), "needs at least one height"));
+            }
+            for h in heights_m {
+                c.range(&key("heights_m"), *h, 0.2, 5000.0)?;
+            }
+            c.range(&key("spacing_m"), *spacing_m, 0.5, 10_000.0)?;
+            speed("speed_mps", *speed_mps)?;
+            yaw(yaw_deg)?;
+        }
+        Segment::Landing {
+            from_ned_m,
+            pad_ned_m,
+            final_height_m,
+            speed_mps,
+            descent_mps,
+            final_descent_mps,
+            touchdown_height_m,
+            ground_s,
+            yaw_deg,
+            ..
+        } => {
+            if let Some(p) = from_ned_m {
+                finite3(c, &key("from_ned_m"), p)?;
+            }
+            finite3(c, &key("pad_ned_m"), pad_ned_m)?;
+            c.range(&key("touchdown_height_m"), *touchdown_height_m, 0.0, 10.0)?;
+            c.range(
+                &key("final_height_m"),
+                *final_height_m,
+                *touchdown_height_m,
+                1000.0,
+            )?;
+            speed("speed_mps", *speed_mps)?;
+            speed("descent_mps", *descent_mps)?;
+            speed("final_descent_mps", *final_descent_mps)?;
+            c.range(&key("ground_s"), *ground_s, 0.0, 86_400.0)?;
+            yaw(yaw_deg)?;
+        }
+    }
+    Ok(())
 }
