@@ -219,6 +219,17 @@ impl Mission {
         if tel.armed && self.times.armed_s.is_none() {
             self.times.armed_s = Some(t_s);
         }
+        if self.disarmed_in_flight(t_s, tel) {
+            return out;
+        }
+        self.stage_step(t_s, tel, &mut out);
+        self.send_target(t_s, &mut out);
+        out
+    }
+
+    /// The vehicle disarmed while the mission had it flying: done after a landing, failed
+    /// otherwise. Returns whether it did.
+    fn disarmed_in_flight(&mut self, t_s: f64, tel: &Telemetry) -> bool {
         let airborne = matches!(
             self.stage,
             Stage::Legs { .. }
@@ -244,8 +255,13 @@ impl Mission {
                     Stage::Failed("the vehicle disarmed in flight".into())
                 },
             );
-            return out;
+            return true;
         }
+        false
+    }
+
+    /// What the current stage does at `t_s`, and where it goes next.
+    fn stage_step(&mut self, t_s: f64, tel: &Telemetry, out: &mut Vec<Command>) {
         match self.stage.clone() {
             Stage::WaitReady => {
                 if tel.gps_fix >= 3 && tel.position.is_some() && tel.mode.is_some() {
@@ -253,7 +269,7 @@ impl Mission {
                 }
             }
             Stage::Guided => {
-                self.ask_mode(t_s, MODE_GUIDED, &mut out);
+                self.ask_mode(t_s, MODE_GUIDED, out);
                 if tel.mode == Some(MODE_GUIDED) {
                     self.enter(t_s, Stage::Arming { since_s: t_s });
                 }
@@ -267,11 +283,11 @@ impl Mission {
                     out.push(Command::Arm);
                 }
             }
-            Stage::TakingOff => self.taking_off(t_s, tel, &mut out),
-            Stage::Legs { leg, point } => self.legs(t_s, tel, leg, point, &mut out),
+            Stage::TakingOff => self.taking_off(t_s, tel, out),
+            Stage::Legs { leg, point } => self.legs(t_s, tel, leg, point, out),
             Stage::Holding { leg, until_s } => {
                 if t_s >= until_s {
-                    self.next_leg(t_s, tel, leg + 1, &mut out);
+                    self.next_leg(t_s, tel, leg + 1, out);
                 }
             }
             Stage::Training => match self.trained.clone() {
@@ -284,28 +300,7 @@ impl Mission {
             },
             Stage::ToApproach => {
                 if self.arrived(t_s, tel) {
-                    if self.cfg.bridge {
-                        out.push(Command::StartBridge);
-                    }
-                    // Face along the approach before the cut, as the rehearsal flew it: the
-                    // camera then sees the body view it was trained on from the first estimate
-                    // (no yaw turn in the first seconds without GPS).
-                    let p = &self.cfg.plan;
-                    let (start, end) = (p.approach_start, p.approach_end);
-                    let h = (end - start).xy();
-                    if h.norm() > 1.0 {
-                        self.yaw = h.y.atan2(h.x);
-                    }
-                    self.carrot = Some(Carrot {
-                        from: start,
-                        to: start,
-                        speed: 1.0,
-                        accel: 1.0,
-                        start_s: t_s,
-                        yaw: self.yaw,
-                    });
-                    let until_s = t_s + self.cfg.settle_s;
-                    self.enter(t_s, Stage::Settling { until_s });
+                    self.settle_at_approach(t_s, out);
                 }
             }
             Stage::Settling { until_s } => {
@@ -339,29 +334,56 @@ impl Mission {
                     self.enter(t_s, Stage::Stopping { since_s: t_s });
                 }
             }
-            Stage::Stopping { since_s } => {
-                let end = self.cfg.plan.approach_end;
-                let near = tel
-                    .position
-                    .is_some_and(|p| (p - end).xy().norm() <= self.cfg.still_radius_m);
-                let still = tel.velocity.is_some_and(|v| v.norm() <= self.cfg.still_mps);
-                if (near && still) || t_s - since_s >= self.cfg.stop_timeout_s {
-                    if !(near && still) {
-                        self.note(t_s, "not still above the pad in time; landing anyway");
-                    }
-                    self.enter(t_s, Stage::Landing);
-                }
-            }
+            Stage::Stopping { since_s } => self.stopping(t_s, tel, since_s),
             Stage::Landing => {
-                self.ask_mode(t_s, MODE_LAND, &mut out);
+                self.ask_mode(t_s, MODE_LAND, out);
                 if tel.mode == Some(MODE_LAND) {
                     self.times.land_s.get_or_insert(t_s);
                 }
             }
             Stage::Observing | Stage::Done | Stage::Failed(_) => {}
         }
-        self.send_target(t_s, &mut out);
-        out
+    }
+
+    /// At the approach start: start the bridge, face along the approach and hold there.
+    fn settle_at_approach(&mut self, t_s: f64, out: &mut Vec<Command>) {
+        if self.cfg.bridge {
+            out.push(Command::StartBridge);
+        }
+        // Face along the approach before the cut, as the rehearsal flew it: the camera then
+        // sees the body view it was trained on from the first estimate (no yaw turn in the
+        // first seconds without GPS).
+        let p = &self.cfg.plan;
+        let (start, end) = (p.approach_start, p.approach_end);
+        let h = (end - start).xy();
+        if h.norm() > 1.0 {
+            self.yaw = h.y.atan2(h.x);
+        }
+        self.carrot = Some(Carrot {
+            from: start,
+            to: start,
+            speed: 1.0,
+            accel: 1.0,
+            start_s: t_s,
+            yaw: self.yaw,
+        });
+        let until_s = t_s + self.cfg.settle_s;
+        self.enter(t_s, Stage::Settling { until_s });
+    }
+
+    /// Over the pad after the approach: land once near and still, or after the timeout.
+    fn stopping(&mut self, t_s: f64, tel: &Telemetry, since_s: f64) {
+        let end = self.cfg.plan.approach_end;
+        let near = tel
+            .position
+            .is_some_and(|p| (p - end).xy().norm() <= self.cfg.still_radius_m);
+        let still = tel.velocity.is_some_and(|v| v.norm() <= self.cfg.still_mps);
+        if (near && still) || t_s - since_s >= self.cfg.stop_timeout_s {
+            if !(near && still) {
+                self.note(t_s, "not still above the pad in time; landing anyway");
+            }
+            self.enter(t_s, Stage::Landing);
+        }
     }
 
     fn taking_off(&mut self, t_s: f64, tel: &Telemetry, out: &mut Vec<Command>) {
