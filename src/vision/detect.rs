@@ -433,31 +433,26 @@ impl Detector {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::raster::{rasterize, Shape};
-    use nalgebra::Vector2;
-    use opencv::core::CV_8UC1;
     use rand::SeedableRng;
-    use rand_distr::{Distribution, Normal};
 
     const W: u32 = 320;
     const H: u32 = 240;
 
+    fn composite(
+        k: u64,
+        disc: (f64, f64, f64),
+        drone: f32,
+        cover: f32,
+        background: impl Fn(i32, i32) -> f32,
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> (Frame, f64) {
+        crate::vision::test_frames::disc_frame(k, (W, H), disc, (drone, cover), background, rng)
+    }
+
     /// A dark disc of radius `r` at (u, v) over a bright gradient, with noise.
     fn frame(k: u64, u: f64, v: f64, r: f64, rng: &mut rand_chacha::ChaCha8Rng) -> (Frame, f64) {
-        let cov = rasterize(&[Shape::disc(Vector2::new(u, v), r)], W, H, 8);
-        let noise = Normal::new(0.0f32, 2.0).unwrap();
-        let mut m =
-            Mat::new_rows_cols_with_default(H as i32, W as i32, CV_8UC1, Scalar::all(0.0)).unwrap();
-        let buf = m.data_bytes_mut().unwrap();
-        for y in 0..H as i32 {
-            for x in 0..W as i32 {
-                let bg = 170.0 + 20.0 * y as f32 / H as f32;
-                let a = cov.at(x, y);
-                let val = bg * (1.0 - a) + 50.0 * a + noise.sample(rng);
-                buf[(y as u32 * W + x as u32) as usize] = val.round().clamp(0.0, 255.0) as u8;
-            }
-        }
-        (Frame::new(k as i64 * 40_000, k, m).unwrap(), cov.area())
+        let sky = |_x: i32, y: i32| 170.0 + 20.0 * y as f32 / H as f32;
+        composite(k, (u, v, r), 50.0, 1.0, sky, rng)
     }
 
     fn run(
@@ -601,21 +596,16 @@ mod tests {
     /// in the gap.
     fn tree_gap_frame(k: u64, arrive: u64, rng: &mut rand_chacha::ChaCha8Rng) -> Frame {
         let (cu, cv) = (W as f64 / 2.0, H as f64 / 2.0);
-        let cov = rasterize(&[Shape::disc(Vector2::new(cu, cv), 6.0)], W, H, 8);
-        let noise = Normal::new(0.0f32, 2.0).unwrap();
-        let mut m =
-            Mat::new_rows_cols_with_default(H as i32, W as i32, CV_8UC1, Scalar::all(0.0)).unwrap();
-        let buf = m.data_bytes_mut().unwrap();
-        for y in 0..H as i32 {
-            for x in 0..W as i32 {
-                let gap = (x as f64 + 0.5 - cu).abs() < 12.0 && (y as f64 + 0.5 - cv).abs() < 12.0;
-                let bg = if gap { 120.0 } else { 45.0 };
-                let a = if k >= arrive { cov.at(x, y) } else { 0.0 };
-                let val = bg * (1.0 - a) + 40.0 * a + noise.sample(rng);
-                buf[(y as u32 * W + x as u32) as usize] = val.round().clamp(0.0, 255.0) as u8;
+        let trees = |x: i32, y: i32| {
+            let gap = (x as f64 + 0.5 - cu).abs() < 12.0 && (y as f64 + 0.5 - cv).abs() < 12.0;
+            if gap {
+                120.0
+            } else {
+                45.0
             }
-        }
-        Frame::new(k as i64 * 40_000, k, m).unwrap()
+        };
+        let cover = if k >= arrive { 1.0 } else { 0.0 };
+        composite(k, (cu, cv, 6.0), 40.0, cover, trees, rng).0
     }
 
     #[test]

@@ -25,6 +25,8 @@ pub mod reseed;
 pub mod settings;
 pub mod site_background;
 pub mod source;
+#[cfg(test)]
+pub(crate) mod test_frames;
 
 pub use crate::blobs::{Blob, PixelRect};
 pub use detect::Detector;

@@ -206,24 +206,8 @@ mod tests {
         background: impl Fn(i32, i32) -> f32,
         rng: &mut rand_chacha::ChaCha8Rng,
     ) -> Frame {
-        use crate::sim::raster::{rasterize, Shape};
-        use opencv::core::{Mat, Scalar, CV_8UC1};
-        use opencv::prelude::*;
-        use rand_distr::{Distribution, Normal};
-        let (w, h) = (480u32, 360u32);
-        let cov = rasterize(&[Shape::disc(nalgebra::Vector2::new(u, v), 6.0)], w, h, 8);
-        let noise = Normal::new(0.0f32, 2.0).unwrap();
-        let mut m =
-            Mat::new_rows_cols_with_default(h as i32, w as i32, CV_8UC1, Scalar::all(0.0)).unwrap();
-        let buf = m.data_bytes_mut().unwrap();
-        for y in 0..h as i32 {
-            for x in 0..w as i32 {
-                let a = cov.at(x, y);
-                let val = background(x, y) * (1.0 - a) + drone * a + noise.sample(rng);
-                buf[(y as u32 * w + x as u32) as usize] = val.round().clamp(0.0, 255.0) as u8;
-            }
-        }
-        Frame::new(k as i64 * 40_000, k, m).unwrap()
+        let disc = (u, v, 6.0);
+        crate::vision::test_frames::disc_frame(k, (480, 360), disc, (drone, 1.0), background, rng).0
     }
 
     /// A sky gradient (× `gain`) with the drone (grey 45) at (u, v).
