@@ -35,50 +35,14 @@ pub(super) fn finish(ex: LabelExtractor, place: &str, given: Option<GeoOrigin>) 
         LabelSource::GpsRawInt => "GPS_RAW_INT",
     };
     let system = choose_system(&ex, place, source_name)?;
-
-    let mut samples: Vec<Sample> = ex
-        .samples
-        .iter()
-        .copied()
-        .filter(|x| x.system == system)
-        .collect();
-    samples.sort_by_key(|x| x.t_recv);
-    let messages = samples.len();
-    samples.dedup_by(|b, a| {
-        (a.t_own, a.lat_e7, a.lon_e7, a.alt_mm) == (b.t_own, b.lat_e7, b.lon_e7, b.alt_mm)
-    });
+    let (samples, messages) = samples_of(&ex, system);
     let duplicates = messages - samples.len();
-
-    let mut gps: Vec<GpsReport> = ex
-        .gps
-        .iter()
-        .copied()
-        .filter(|g| g.system == system)
-        .collect();
-    gps.sort_by_key(|g| g.t_recv);
-    let judge = |g: &GpsReport| -> Option<GpsFail> {
-        let over = |acc_mm: u32, max_m: f64| acc_mm > 0 && acc_mm as f64 / 1000.0 > max_m;
-        if g.fix < s.required_fix {
-            Some(GpsFail::Fix)
-        } else if over(g.h_acc_mm, s.max_h_acc_m) || over(g.v_acc_mm, s.max_v_acc_m) {
-            Some(GpsFail::Accuracy)
-        } else {
-            None
-        }
-    };
-    let failing: Vec<(i64, GpsFail)> = gps
-        .iter()
-        .filter_map(|g| judge(g).map(|f| (g.t_recv, f)))
-        .collect();
-
+    let gate = GnssGate::of(&ex, system);
     let vision = if s.source == LabelSource::GlobalPositionInt {
         vision_periods(&ex, system)
     } else {
         Vec::new()
     };
-
-    let timeout = s.gps_timeout_ms as i64 * 1000;
-    let margin = s.fix_margin_ms as i64 * 1000;
     let (label_times, timebase_segments) = match s.timebase {
         Timebase::Receive => (samples.iter().map(|x| x.t_recv).collect(), 1),
         Timebase::Autopilot => {
@@ -86,40 +50,26 @@ pub(super) fn finish(ex: LabelExtractor, place: &str, given: Option<GeoOrigin>) 
             map_to_receive_clock(&pairs)
         }
     };
-
-    let (mut no_gps, mut by_fix, mut by_acc, mut by_vision) = (0, 0, 0, 0);
+    let mut rejected = Rejected::default();
     let mut accepted = Vec::new();
     for (x, &t_label) in samples.iter().zip(&label_times) {
-        let t = x.t_recv;
-        let latest = gps
-            .partition_point(|g| g.t_recv <= t)
-            .checked_sub(1)
-            .map(|i| &gps[i]);
-        let verdict = match latest {
-            None => Err(None),
-            Some(g) if t - g.t_recv > timeout => Err(None),
-            Some(g) => match judge(g).or_else(|| nearest_failure(&failing, t, margin)) {
-                Some(f) => Err(Some(f)),
-                None => Ok(()),
-            },
-        };
-        match verdict {
-            Err(None) => no_gps += 1,
-            Err(Some(GpsFail::Fix)) => by_fix += 1,
-            Err(Some(GpsFail::Accuracy)) => by_acc += 1,
-            Ok(()) if inside(&vision, t) => by_vision += 1,
+        match gate.verdict(x.t_recv) {
+            Err(None) => rejected.no_gps += 1,
+            Err(Some(GpsFail::Fix)) => rejected.fix += 1,
+            Err(Some(GpsFail::Accuracy)) => rejected.accuracy += 1,
+            Ok(()) if inside(&vision, x.t_recv) => rejected.vision += 1,
             Ok(()) => accepted.push((t_label, *x)),
         }
     }
-
     if accepted.is_empty() {
+        let r = &rejected;
         return Err(Error::bad_input(
             place,
             format!(
                 "no {source_name} sample of system {system} passes the label rules ({messages} \
-                 messages: {no_gps} without GPS status, {by_fix} below fix type {}, {by_acc} over \
-                 the accuracy limits, {by_vision} in vision periods)",
-                s.required_fix
+                 messages: {} without GPS status, {} below fix type {}, {} over \
+                 the accuracy limits, {} in vision periods)",
+                r.no_gps, r.fix, s.required_fix, r.accuracy, r.vision
             ),
         ));
     }
@@ -139,17 +89,16 @@ pub(super) fn finish(ex: LabelExtractor, place: &str, given: Option<GeoOrigin>) 
         .map_err(|m| Error::bad_input(place, format!("site origin: {m}")))?;
     let track =
         build_track(&accepted, origin, s.max_gap_ms).map_err(|m| Error::bad_input(place, m))?;
-
     let stats = LabelStats {
         system_id: system,
         source: s.source,
         messages,
         duplicates,
         accepted: accepted.len(),
-        rejected_no_gps: no_gps,
-        rejected_fix: by_fix,
-        rejected_accuracy: by_acc,
-        rejected_vision: by_vision,
+        rejected_no_gps: rejected.no_gps,
+        rejected_fix: rejected.fix,
+        rejected_accuracy: rejected.accuracy,
+        rejected_vision: rejected.vision,
         vision_periods: vision
             .iter()
             .map(|&(a, b)| (a.max(ex.first_t), b.min(ex.last_t)))
@@ -171,6 +120,100 @@ pub(super) fn finish(ex: LabelExtractor, place: &str, given: Option<GeoOrigin>) 
         attitude,
         stats,
     })
+}
+
+/// Samples rejected, by rule.
+#[derive(Debug, Default)]
+struct Rejected {
+    no_gps: usize,
+    fix: usize,
+    accuracy: usize,
+    vision: usize,
+}
+
+/// `system`'s position samples in receive order, duplicates (the same message heard twice,
+/// e.g. on two links) dropped, and how many messages there were.
+fn samples_of(ex: &LabelExtractor, system: u8) -> (Vec<Sample>, usize) {
+    let mut samples: Vec<Sample> = ex
+        .samples
+        .iter()
+        .copied()
+        .filter(|x| x.system == system)
+        .collect();
+    samples.sort_by_key(|x| x.t_recv);
+    let messages = samples.len();
+    samples.dedup_by(|b, a| {
+        (a.t_own, a.lat_e7, a.lon_e7, a.alt_mm) == (b.t_own, b.lat_e7, b.lon_e7, b.alt_mm)
+    });
+    (samples, messages)
+}
+
+/// The GNSS gate of one system: its GPS_RAW_INT reports in receive order, judged against the
+/// label settings.
+struct GnssGate<'a> {
+    s: &'a super::LabelSettings,
+    reports: Vec<GpsReport>,
+    /// Receive times of the failing reports (µs) and why they fail.
+    failing: Vec<(i64, GpsFail)>,
+}
+
+impl GnssGate<'_> {
+    fn of(ex: &LabelExtractor, system: u8) -> GnssGate<'_> {
+        let mut reports: Vec<GpsReport> = ex
+            .gps
+            .iter()
+            .copied()
+            .filter(|g| g.system == system)
+            .collect();
+        reports.sort_by_key(|g| g.t_recv);
+        let mut gate = GnssGate {
+            s: &ex.settings,
+            reports,
+            failing: Vec::new(),
+        };
+        gate.failing = gate
+            .reports
+            .iter()
+            .filter_map(|g| gate.judge(g).map(|f| (g.t_recv, f)))
+            .collect();
+        gate
+    }
+
+    /// Why report `g` fails the fix or accuracy rule, if it does.
+    fn judge(&self, g: &GpsReport) -> Option<GpsFail> {
+        let s = self.s;
+        let over = |acc_mm: u32, max_m: f64| acc_mm > 0 && acc_mm as f64 / 1000.0 > max_m;
+        if g.fix < s.required_fix {
+            Some(GpsFail::Fix)
+        } else if over(g.h_acc_mm, s.max_h_acc_m) || over(g.v_acc_mm, s.max_v_acc_m) {
+            Some(GpsFail::Accuracy)
+        } else {
+            None
+        }
+    }
+
+    /// A sample received at `t` (µs): accepted, rejected for no recent GPS status
+    /// (`Err(None)`), or for the latest report's failure or one within the fix margin.
+    fn verdict(&self, t: i64) -> std::result::Result<(), Option<GpsFail>> {
+        let timeout = self.s.gps_timeout_ms as i64 * 1000;
+        let margin = self.s.fix_margin_ms as i64 * 1000;
+        let latest = self
+            .reports
+            .partition_point(|g| g.t_recv <= t)
+            .checked_sub(1)
+            .map(|i| &self.reports[i]);
+        match latest {
+            None => Err(None),
+            Some(g) if t - g.t_recv > timeout => Err(None),
+            Some(g) => match self
+                .judge(g)
+                .or_else(|| nearest_failure(&self.failing, t, margin))
+            {
+                Some(f) => Err(Some(f)),
+                None => Ok(()),
+            },
+        }
+    }
 }
 
 /// The vehicle: as asked, or the only system sending the source message.
