@@ -224,8 +224,10 @@ impl BridgeCore {
         }
     }
 
-    /// Note that the estimate of `track` captured at `t_us` is plausible.
-    fn note_plausible(&mut self, track: u64, t_us: i64) {
+    /// Note that the estimate of `track` captured at `t_us` is plausible, and whether EKF3
+    /// may reset to it (`fits_reset`).
+    fn note_plausible(&mut self, track: u64, t_us: i64, fits_reset: bool) {
+        self.plausible_fits_reset = fits_reset;
         let continues = matches!(self.plausible_run, Some((tr, _)) if tr == track)
             && self
                 .last_plausible_us
@@ -399,18 +401,18 @@ impl BridgeCore {
             sigma_m: to_array(sigma.component_mul(&sigma_scale)),
             track_id: o.track,
         };
-        self.plausible_fits_reset = self.gate.fits_reset(o.t_us, &sm.ned, ctx);
+        let fits_reset = self.gate.fits_reset(o.t_us, &sm.ned, ctx);
         let message = match self.sender.decide_message(now_us, &sample, view) {
             Ok(m) => m,
             Err(r) => {
                 if matches!(r, SkipReason::GnssNotDegraded | SkipReason::RateLimited) {
-                    self.note_plausible(o.track, o.t_us);
+                    self.note_plausible(o.track, o.t_us, fits_reset);
                 }
                 self.decision = FrameDecision::Held(r);
                 return None;
             }
         };
-        self.note_plausible(o.track, o.t_us);
+        self.note_plausible(o.track, o.t_us, fits_reset);
         if self
             .last_sent_us
             .is_none_or(|s| o.t_us - s > SENDING_GAP_US)
